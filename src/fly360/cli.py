@@ -1,0 +1,43 @@
+"""The ``fly360`` command. Each sub-command lives next to the code it drives and registers itself here."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from fly360.errors import Fly360Error
+
+# Modules exposing ``register(subparsers)``; each adds its sub-commands with ``set_defaults(func=...)``.
+COMMAND_MODULES = (
+    "fly360.scene.cli",
+    "fly360.render.cli",
+    "fly360.demo",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="fly360", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:  # a sub-package still being written must not break the others
+            if exc.name != name:
+                raise
+            continue
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (Fly360Error, FileNotFoundError) as exc:
+        print(f"fly360 {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
