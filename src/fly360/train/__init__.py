@@ -1,0 +1,1 @@
+"""Training by back-propagation through the differentiable simulator."""

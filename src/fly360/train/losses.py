@@ -1,0 +1,86 @@
+"""The paper's training objective (appendix "Detailed Objective"), as pure functions over a rollout.
+
+All inputs are time-major ``(T, B, ...)`` tensors collected along a differentiable rollout. Every term is
+averaged over time and batch, then weighted; ``rollout_loss`` returns each weighted term and their sum.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    """Coefficients of ``../shared/spec/paper-tables/training.csv``."""
+
+    tracking: float = 1.0
+    avoid: float = 1.5
+    collide: float = 2.0
+    collide_sharpness: float = 32.0  # gamma in softplus(-gamma d)
+    acceleration: float = 0.01
+    jerk: float = 0.001
+    velocity_prediction: float = 2.0
+    moving_average_steps: int = 30
+    min_approach_speed: float = 1.0  # v_to is clamped from below and carries no gradient
+
+    def as_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+
+def causal_moving_average(x: Tensor, window: int) -> Tensor:
+    """Mean of the last ``window`` steps (fewer at the start) along dim 0 of ``(T, ...)``."""
+    if window < 1:
+        raise ValueError(f"moving-average window must be >= 1, got {window}")
+    csum = torch.cumsum(x, 0)
+    lagged = torch.zeros_like(csum)
+    if x.shape[0] > window:
+        lagged = torch.cat([torch.zeros_like(csum[:window]), csum[:-window]], 0)
+    steps = torch.arange(1, x.shape[0] + 1, device=x.device, dtype=x.dtype).clamp_max(window)
+    return (csum - lagged) / steps.reshape(-1, *([1] * (x.dim() - 1)))
+
+
+def rollout_loss(
+    *,
+    velocity: Tensor,
+    target_velocity: Tensor,
+    clearance: Tensor,
+    approach_speed: Tensor,
+    acceleration: Tensor,
+    velocity_estimate: Tensor,
+    dt: Tensor,
+    weights: LossWeights = LossWeights(),
+) -> dict[str, Tensor]:
+    """Weighted loss terms of one rollout.
+
+    velocity, target_velocity, acceleration, velocity_estimate: ``(T, B, 3)`` world (or any common) frame.
+    clearance: ``(T, B)`` distance to the nearest obstacle minus the episode's safety margin (``d``).
+    approach_speed: ``(T, B)`` speed toward the nearest obstacle (clamped to >= 1 and detached here).
+    dt: ``(T, B)`` or ``(T, 1)`` step durations, for the jerk.
+    """
+    w = weights
+    v_avg = causal_moving_average(velocity, w.moving_average_steps)
+    tracking = F.smooth_l1_loss(v_avg, target_velocity, reduction="none").sum(-1).mean()
+    v_to = approach_speed.detach().clamp_min(w.min_approach_speed)
+    avoid = (F.relu(1.0 - clearance).square() * v_to).mean()
+    collide = (F.softplus(-w.collide_sharpness * clearance) * v_to).mean()
+    acc = acceleration.square().sum(-1).mean()
+    if acceleration.shape[0] > 1:
+        jerk_vec = (acceleration[1:] - acceleration[:-1]) / dt[1:].unsqueeze(-1)
+        jerk = jerk_vec.square().sum(-1).mean()
+    else:
+        jerk = acceleration.new_zeros(())
+    vpred = (velocity_estimate - velocity).square().sum(-1).mean()
+    terms = {
+        "tracking": w.tracking * tracking,
+        "avoid": w.avoid * avoid,
+        "collide": w.collide * collide,
+        "acceleration": w.acceleration * acc,
+        "jerk": w.jerk * jerk,
+        "velocity_prediction": w.velocity_prediction * vpred,
+    }
+    terms["total"] = sum(terms.values())
+    return terms

@@ -1,0 +1,70 @@
+"""Training loss terms against direct formulas."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from fly360.train.losses import LossWeights, causal_moving_average, rollout_loss
+
+
+def test_moving_average_matches_loop() -> None:
+    x = torch.randn(50, 3, 2, dtype=torch.float64)
+    out = causal_moving_average(x, 30)
+    for t in (0, 5, 29, 30, 49):
+        assert torch.allclose(out[t], x[max(0, t - 29) : t + 1].mean(0))
+    assert torch.allclose(causal_moving_average(x[:4], 30)[3], x[:4].mean(0))
+
+
+def _rollout(t=40, b=3):
+    g = torch.Generator().manual_seed(0)
+    return dict(
+        velocity=torch.randn(t, b, 3, generator=g, dtype=torch.float64),
+        target_velocity=torch.randn(t, b, 3, generator=g, dtype=torch.float64),
+        clearance=torch.rand(t, b, generator=g, dtype=torch.float64) * 2 - 0.5,
+        approach_speed=torch.rand(t, b, generator=g, dtype=torch.float64) * 3,
+        acceleration=torch.randn(t, b, 3, generator=g, dtype=torch.float64),
+        velocity_estimate=torch.randn(t, b, 3, generator=g, dtype=torch.float64),
+        dt=torch.full((t, b), 1 / 15, dtype=torch.float64),
+    )
+
+
+def test_terms_match_paper_formulas() -> None:
+    r = _rollout()
+    terms = rollout_loss(**r)
+    v_to = r["approach_speed"].clamp_min(1.0)
+    d = r["clearance"]
+    assert math.isclose(terms["avoid"].item(), 1.5 * float(((1 - d).clamp_min(0) ** 2 * v_to).mean()), rel_tol=1e-12)
+    softplus = torch.log1p(torch.exp(-32 * d))
+    assert math.isclose(terms["collide"].item(), 2.0 * float((softplus * v_to).mean()), rel_tol=1e-9)
+    a = r["acceleration"]
+    assert math.isclose(terms["acceleration"].item(), 0.01 * float((a**2).sum(-1).mean()), rel_tol=1e-12)
+    jerk = ((a[1:] - a[:-1]) * 15) ** 2
+    assert math.isclose(terms["jerk"].item(), 0.001 * float(jerk.sum(-1).mean()), rel_tol=1e-12)
+    vp = ((r["velocity_estimate"] - r["velocity"]) ** 2).sum(-1).mean()
+    assert math.isclose(terms["velocity_prediction"].item(), 2.0 * float(vp), rel_tol=1e-12)
+    # tracking: smooth L1 (beta 1) of the 30-step average against the target
+    diff = (causal_moving_average(r["velocity"], 30) - r["target_velocity"]).abs()
+    huber = torch.where(diff < 1, 0.5 * diff**2, diff - 0.5).sum(-1).mean()
+    assert math.isclose(terms["tracking"].item(), float(huber), rel_tol=1e-12)
+    parts = sum(v for k, v in terms.items() if k != "total")
+    assert torch.isclose(terms["total"], parts)
+
+
+def test_approach_speed_carries_no_gradient_and_clearance_does() -> None:
+    r = _rollout()
+    r["approach_speed"].requires_grad_(True)
+    r["clearance"].requires_grad_(True)
+    rollout_loss(**r)["total"].backward()
+    assert r["approach_speed"].grad is None or torch.all(r["approach_speed"].grad == 0)
+    # pushing clearance up lowers the safety terms
+    assert torch.all(r["clearance"].grad <= 0) and r["clearance"].grad.abs().sum() > 0
+
+
+def test_weights_scale_terms() -> None:
+    r = _rollout()
+    base = rollout_loss(**r)
+    doubled = rollout_loss(**r, weights=LossWeights(avoid=3.0, tracking=0.0))
+    assert torch.isclose(doubled["avoid"], 2 * base["avoid"])
+    assert doubled["tracking"] == 0
