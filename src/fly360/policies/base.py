@@ -1,0 +1,130 @@
+"""What every policy shares: the input spec it declares, the depth encoding, and the recurrent-state API.
+
+Policy I/O (design section 5): encoded depth ``(B, C, H, W)`` for the policy's rig (``C`` = number of views)
+and the 10-D observation ``[target velocity (3), velocity (3), up vector (3), safety radius (1)]`` in the
+heading frame; output 6 numbers ``[u (3), v_hat (3)]``. The recurrent state is a tuple of tensors, each with
+the batch in dim 0, so one :meth:`Policy.reset` serves every network (GRU ``(B, H)``, LSTM ``(B, L, H)``,
+none for the feed-forward head).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from fly360.cameras import Rig, make_rig
+from fly360.errors import Fly360Error
+
+OBS_DIM = 10
+ACTION_DIM = 6
+DEPTH_MIN, DEPTH_MAX = 0.3, 24.0
+
+State = tuple[Tensor, ...]
+
+
+def encode_depth(depth: Tensor, noise_std: float = 0.0, generator: torch.Generator | None = None) -> Tensor:
+    """Metric depth (m) -> policy input, ``3 / clamp(d, 0.3, 24) - 0.6`` (design section 2).
+
+    The trainer and every runtime call this before the policy. NaN/inf (no measurement) read as max range;
+    the depth map is never normalised per frame. ``noise_std`` adds N(0, std) noise to the encoded value
+    (0.02 in training).
+    """
+    d = torch.nan_to_num(depth, nan=DEPTH_MAX, posinf=DEPTH_MAX, neginf=DEPTH_MIN)
+    x = 3.0 / d.clamp(DEPTH_MIN, DEPTH_MAX) - 0.6
+    if noise_std > 0:
+        x = x + noise_std * torch.randn(x.shape, generator=generator, dtype=x.dtype, device=x.device)
+    return x
+
+
+@dataclass(frozen=True)
+class InputSpec:
+    """The camera input a policy needs: rig name (``fly360.cameras.make_rig``), per-view size and FoV."""
+
+    rig: str
+    height: int
+    width: int
+    channels: int
+    fov_deg: float | None = None
+
+    def make_rig(self) -> Rig:
+        """The :class:`fly360.cameras.Rig` the simulator must render for this policy."""
+        return make_rig(self.rig, self.height, self.width, self.fov_deg)
+
+    @property
+    def depth_shape(self) -> tuple[int, int, int]:
+        return (self.channels, self.height, self.width)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+class Policy(nn.Module):
+    """Base class: ``forward(depth, obs, state) -> (action (B, 6), new_state)``.
+
+    Subclasses set ``spec`` and implement :meth:`state_shapes` and :meth:`step`. ``name`` and ``overrides``
+    are filled in by :func:`fly360.policies.build` so that a checkpoint can rebuild the same network.
+    """
+
+    spec: InputSpec
+    state_names: tuple[str, ...] = ()
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.name = ""
+        self.overrides: dict[str, Any] = {}
+
+    def state_shapes(self) -> tuple[tuple[int, ...], ...]:
+        """Per-sample shape of each state tensor (without the batch dim)."""
+        return ()
+
+    def initial_state(
+        self, batch_size: int, device: torch.device | str | None = None, dtype: torch.dtype | None = None
+    ) -> State:
+        """Zero state for a fresh episode."""
+        p = next(self.parameters())
+        device = p.device if device is None else device
+        dtype = p.dtype if dtype is None else dtype
+        return tuple(torch.zeros(batch_size, *s, device=device, dtype=dtype) for s in self.state_shapes())
+
+    @staticmethod
+    def reset(state: State, done: Tensor) -> State:
+        """Zero the state of the batch entries whose episode ended (``done``: ``(B,)`` bool or 0/1)."""
+        keep = (~done.bool()).to(state[0].dtype) if state else None
+        return tuple(s * keep.view(-1, *([1] * (s.dim() - 1))) for s in state)
+
+    def num_parameters(self) -> int:
+        return sum(p.numel() for p in self.parameters())
+
+    def forward(self, depth: Tensor, obs: Tensor, state: State | None = None) -> tuple[Tensor, State]:
+        self._check_inputs(depth, obs)
+        if state is None:
+            state = self.initial_state(depth.shape[0], depth.device, depth.dtype)
+        state = tuple(state)
+        self._check_state(state, depth.shape[0])
+        return self.step(depth, obs, state)
+
+    def step(self, depth: Tensor, obs: Tensor, state: State) -> tuple[Tensor, State]:
+        raise NotImplementedError
+
+    def _check_inputs(self, depth: Tensor, obs: Tensor) -> None:
+        want = self.spec.depth_shape
+        if depth.dim() != 4 or tuple(depth.shape[1:]) != want:
+            raise Fly360Error(
+                f"policy {self.name or type(self).__name__}: depth must be (B, {', '.join(map(str, want))}) "
+                f"for rig {self.spec.rig!r}, got {tuple(depth.shape)}"
+            )
+        if obs.dim() != 2 or obs.shape[1] != OBS_DIM or obs.shape[0] != depth.shape[0]:
+            raise Fly360Error(
+                f"policy {self.name}: observation must be (B, {OBS_DIM}) with B = {depth.shape[0]}, "
+                f"got {tuple(obs.shape)}"
+            )
+
+    def _check_state(self, state: State, batch: int) -> None:
+        shapes = self.state_shapes()
+        got = tuple(tuple(s.shape) for s in state)
+        want = tuple((batch, *s) for s in shapes)
+        if got != want:
+            raise Fly360Error(f"policy {self.name}: state must have shapes {want}, got {got}")

@@ -1,0 +1,115 @@
+"""Policy checkpoints: a directory with ``model.safetensors`` (weights) and ``config.json`` (how to rebuild).
+
+Never pickle: weights are safetensors, the rest is JSON. ``load`` rebuilds the network from the registry
+with the recorded overrides and refuses anything that does not match exactly (names, shapes, dtypes,
+input spec), naming the file and the offending entry.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+
+from fly360 import __version__
+from fly360.errors import Fly360Error
+from fly360.policies.base import Policy
+from fly360.policies.registry import build
+
+FORMAT = "fly360-policy"
+FORMAT_VERSION = 1
+WEIGHTS, CONFIG = "model.safetensors", "config.json"
+
+
+def save(model: Policy, path: str | Path, *, preset: str | None = None, seed: int | None = None, **meta: Any) -> Path:
+    """Write ``model`` to the directory ``path`` (created); extra ``meta`` must be JSON-serialisable."""
+    if not model.name:
+        raise Fly360Error("save: the model was not built by fly360.policies.build (no registry name)")
+    out = Path(path)
+    out.mkdir(parents=True, exist_ok=True)
+    tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    config = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "method": model.name,
+        "overrides": model.overrides,
+        "input_spec": model.spec.to_dict(),
+        "parameters": model.num_parameters(),
+        "package_version": __version__,
+        "preset": preset,
+        "seed": seed,
+        "meta": meta,
+    }
+    try:
+        text = json.dumps(config, indent=2, sort_keys=True, allow_nan=False)
+    except (TypeError, ValueError) as exc:
+        raise Fly360Error(f"save: checkpoint metadata must be plain JSON values: {exc}") from None
+    save_file(tensors, str(out / WEIGHTS), metadata={"format": FORMAT, "method": model.name})
+    (out / CONFIG).write_text(text + "\n")
+    return out
+
+
+def read_config(path: str | Path) -> dict[str, Any]:
+    """The parsed and validated ``config.json`` of a checkpoint directory."""
+    cfg_path = Path(path) / CONFIG
+    if not Path(path).is_dir():
+        raise Fly360Error(f"checkpoint {path}: not a directory (expected {WEIGHTS} and {CONFIG} inside)")
+    if not cfg_path.is_file():
+        raise Fly360Error(f"checkpoint {path}: missing {CONFIG}")
+    try:
+        config = json.loads(cfg_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise Fly360Error(f"checkpoint {cfg_path}: invalid JSON ({exc})") from None
+    if not isinstance(config, dict) or config.get("format") != FORMAT:
+        raise Fly360Error(f"checkpoint {cfg_path}: not a fly360 policy config (field 'format' must be {FORMAT!r})")
+    if config.get("format_version") != FORMAT_VERSION:
+        raise Fly360Error(f"checkpoint {cfg_path}: unsupported format_version {config.get('format_version')!r}")
+    for key, kind in (("method", str), ("overrides", dict), ("input_spec", dict)):
+        if not isinstance(config.get(key), kind):
+            raise Fly360Error(f"checkpoint {cfg_path}: field {key!r} missing or not a {kind.__name__}")
+    return config
+
+
+def load(path: str | Path, *, device: str | torch.device = "cpu") -> Policy:
+    """Rebuild the network of a checkpoint directory and load its weights (model returned in eval mode)."""
+    config = read_config(path)
+    cfg_path, w_path = Path(path) / CONFIG, Path(path) / WEIGHTS
+    try:
+        model = build(config["method"], **config["overrides"])
+    except Fly360Error as exc:
+        raise Fly360Error(f"checkpoint {cfg_path}: {exc}") from None
+    if model.spec.to_dict() != config["input_spec"]:
+        raise Fly360Error(
+            f"checkpoint {cfg_path}: input_spec {config['input_spec']} does not match the network "
+            f"{config['method']!r} builds ({model.spec.to_dict()})"
+        )
+    if not w_path.is_file():
+        raise Fly360Error(f"checkpoint {path}: missing {WEIGHTS}")
+    try:
+        tensors = load_file(str(w_path))
+    except (SafetensorError, OSError, ValueError, RuntimeError) as exc:
+        raise Fly360Error(f"checkpoint {w_path}: corrupt or truncated safetensors file ({exc})") from None
+    expected = model.state_dict()
+    missing, unexpected = sorted(set(expected) - set(tensors)), sorted(set(tensors) - set(expected))
+    if missing or unexpected:
+        raise Fly360Error(
+            f"checkpoint {w_path}: tensors do not match network {config['method']!r}"
+            f" (missing: {', '.join(missing[:5]) or '-'}; unexpected: {', '.join(unexpected[:5]) or '-'})"
+        )
+    for key, ref in expected.items():
+        got = tensors[key]
+        if got.shape != ref.shape or got.dtype != ref.dtype:
+            raise Fly360Error(
+                f"checkpoint {w_path}: tensor {key!r} is {got.dtype} {tuple(got.shape)}, "
+                f"network {config['method']!r} needs {ref.dtype} {tuple(ref.shape)}"
+            )
+        if got.is_floating_point() and not bool(torch.isfinite(got).all()):
+            raise Fly360Error(f"checkpoint {w_path}: tensor {key!r} holds NaN or inf")
+    model.load_state_dict(tensors)
+    if config.get("parameters") not in (None, model.num_parameters()):
+        raise Fly360Error(f"checkpoint {cfg_path}: parameter count {config['parameters']} does not match the network")
+    return model.to(device).eval()

@@ -1,0 +1,102 @@
+"""Conv encoder -> (visual + observation projection) -> GRUCell -> linear head: Fly360 and the CNN baselines.
+
+One class serves the paper's three conv tables (Fly360, forward-view, multi-view); they differ only in the
+layer list, the hidden size, the padding and the input spec. Structure (the lineage's):
+``z = act(W_v flatten(enc(depth)) + W_o obs); h = GRUCell(z, h); out = head(act(h))``, LeakyReLU(0.05),
+head weights scaled by 0.01 at init so a fresh policy commands ~0.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from fly360.errors import Fly360Error
+from fly360.policies.base import ACTION_DIM, OBS_DIM, InputSpec, Policy, State
+from fly360.policies.sphereconv import SphereConv2d
+
+Padding = Literal["sphere", "zeros", "none"]
+PADDINGS = ("sphere", "zeros", "none")
+LayerDef = tuple[Literal["sphere", "conv"], int, int, int]  # (kind, out_channels, kernel, stride)
+NEG_SLOPE = 0.05
+
+
+class SphericalPad(nn.Module):
+    """Pad an ERP feature map by ``p``: circular in longitude, reflected over the pole in latitude.
+
+    The row above row 0 is row 0 seen from the other side of the pole (longitude + pi), so a planar conv on
+    an ERP map sees the true neighbours at the seam and at the poles.
+    """
+
+    def __init__(self, p: int) -> None:
+        super().__init__()
+        self.p = p
+
+    def forward(self, x: Tensor) -> Tensor:
+        p, w = self.p, x.shape[-1]
+        top = torch.roll(x[..., :p, :].flip(-2), w // 2, -1)
+        bottom = torch.roll(x[..., -p:, :].flip(-2), w // 2, -1)
+        x = torch.cat([top, x, bottom], -2)
+        return torch.cat([x[..., -p:], x, x[..., :p]], -1)
+
+
+def _conv(in_ch: int, out_ch: int, k: int, s: int, padding: Padding) -> list[nn.Module]:
+    p = (k - 1) // 2  # "same" for odd kernels; the 2x2 stride-2 layer needs none
+    if padding == "sphere" and p > 0:
+        return [SphericalPad(p), nn.Conv2d(in_ch, out_ch, k, s)]
+    return [nn.Conv2d(in_ch, out_ch, k, s, padding=p if padding == "zeros" else 0)]
+
+
+class ConvGRUPolicy(Policy):
+    state_names = ("h",)
+
+    def __init__(
+        self, spec: InputSpec, layers: list[LayerDef], hidden: int, padding: Padding = "sphere", pool: int = 1
+    ) -> None:
+        super().__init__()
+        if padding not in PADDINGS:
+            raise Fly360Error(f"padding must be one of {', '.join(PADDINGS)}, got {padding!r}")
+        if hidden < 1 or pool < 1:
+            raise Fly360Error(f"hidden and pool must be >= 1, got {hidden}, {pool}")
+        self.spec, self.hidden = spec, hidden
+        # max of the encoded 3/d = nearest obstacle per block; kept outside ``encoder`` so weight names do not
+        # depend on the pooling
+        self.pool = nn.MaxPool2d(pool) if pool > 1 else nn.Identity()
+        mods: list[nn.Module] = []
+        ch, h, w = spec.channels, spec.height // pool, spec.width // pool
+        for kind, out_ch, k, s in layers:
+            if kind == "sphere":
+                mods.append(SphereConv2d(ch, out_ch, k, s, height=h, width=w))
+                h, w = h // s, w // s
+            else:
+                mods += _conv(ch, out_ch, k, s, padding)
+                h, w = _out(h, k, s, padding), _out(w, k, s, padding)
+            if h < 1 or w < 1:
+                raise Fly360Error(f"input {spec.height}x{spec.width} is too small for this encoder")
+            mods.append(nn.LeakyReLU(NEG_SLOPE))
+            ch = out_ch
+        mods.append(nn.Flatten())
+        self.encoder = nn.Sequential(*mods)
+        self.feature_shape = (ch, h, w)
+        self.vis_proj = nn.Linear(ch * h * w, hidden)
+        self.obs_proj = nn.Linear(OBS_DIM, hidden)
+        self.gru = nn.GRUCell(hidden, hidden)
+        self.head = nn.Linear(hidden, ACTION_DIM)
+        with torch.no_grad():
+            self.head.weight.mul_(0.01)
+
+    def state_shapes(self) -> tuple[tuple[int, ...], ...]:
+        return ((self.hidden,),)
+
+    def step(self, depth: Tensor, obs: Tensor, state: State) -> tuple[Tensor, State]:
+        z = F.leaky_relu(self.vis_proj(self.encoder(self.pool(depth))) + self.obs_proj(obs), NEG_SLOPE)
+        h = self.gru(z, state[0])
+        return self.head(F.leaky_relu(h, NEG_SLOPE)), (h,)
+
+
+def _out(n: int, k: int, s: int, padding: Padding) -> int:
+    p = (k - 1) // 2 if padding != "none" else 0
+    return (n + 2 * p - k) // s + 1

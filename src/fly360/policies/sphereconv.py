@@ -1,0 +1,192 @@
+"""Spherical convolution on equirectangular (ERP) images.
+
+For every output pixel (an ERP pixel centre of the ``H/stride x W/stride`` output grid), the ``k x k`` taps
+are laid out on the tangent plane at that point with the input's angular pixel spacing (``tan`` of it, so
+axis-aligned taps sit exactly one pixel angle away), mapped back to the sphere by the inverse gnomonic
+projection, and sampled bilinearly from the input. Longitude wraps; a tap that falls past a pole is read
+from the pixel reflected over the pole (row mirrored, longitude shifted by pi). Each tap window is then
+an ordinary ``k x k`` patch, so the layer is ``gather -> conv(k, stride=k)`` with a standard
+``(out, in, k, k)`` weight: ``weight[:, :, a, b]`` multiplies the tap ``a - (k-1)/2`` rows down and
+``b - (k-1)/2`` columns right of the centre, exactly as in ``nn.Conv2d``.
+
+The sampling is a fixed sparse linear map, precomputed once as 4 gather indices and 4 bilinear weights per
+tap (buffers). Training and ONNX export use it as Gather/Mul/Add (no grid_sample, any opset >= 11); CPU
+inference without autograd uses the same table as one CSR matrix product followed by a single GEMM, about
+3x faster at batch 1 (the tests check both paths agree).
+
+Unlike the official release (whose grid was reshaped without a permute, so windows mixed strips 120 degrees
+apart), the windows here are laid out ``(row, tap_row, col, tap_col)`` so each window is local.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from fly360.errors import Fly360Error
+
+
+def tap_coordinates(height: int, width: int, kernel_size: int = 3, stride: int = 1) -> tuple[Tensor, Tensor]:
+    """Continuous input pixel coordinates of every tap, ``(row, col)`` each ``(H_out, W_out, k, k)`` float64.
+
+    Pixel-index units: input pixel ``(i, j)`` has its centre at ``(i, j)``. Columns are not wrapped (they
+    may leave ``[0, W)``); rows stay in ``[-0.5, H - 0.5]`` because latitude cannot pass a pole.
+    """
+    _check_geometry(height, width, kernel_size, stride)
+    ho, wo = height // stride, width // stride
+    half = (kernel_size - 1) / 2
+    offs = torch.arange(kernel_size, dtype=torch.float64) - half
+    m = offs[:, None].expand(kernel_size, kernel_size)  # row offset (down)
+    n = offs[None, :].expand(kernel_size, kernel_size)  # column offset (right)
+    # tangent plane: x east (increasing longitude = decreasing column), y north (decreasing row)
+    x = -n * math.tan(2 * math.pi / width)
+    y = -m * math.tan(math.pi / height)
+    lat0 = (math.pi / 2 - math.pi * (torch.arange(ho, dtype=torch.float64) + 0.5) / ho)[:, None, None]
+    rho = torch.hypot(x, y)
+    c = torch.atan(rho)
+    sin_c, cos_c = torch.sin(c), torch.cos(c)
+    safe_rho = torch.where(rho > 0, rho, torch.ones_like(rho))
+    sin_lat = cos_c * torch.sin(lat0) + torch.where(rho > 0, y * sin_c / safe_rho, 0.0) * torch.cos(lat0)
+    lat = torch.asin(sin_lat.clamp(-1.0, 1.0))
+    dlon = torch.atan2(x * sin_c, rho * torch.cos(lat0) * cos_c - y * torch.sin(lat0) * sin_c)  # (Ho, k, k)
+    row = (math.pi / 2 - lat) / math.pi * height - 0.5
+    # column of the centre is exact in binary; offsets depend only on the output row -> exact roll equivariance
+    col_centre = stride * (torch.arange(wo, dtype=torch.float64) + 0.5) - 0.5
+    col = col_centre[None, :, None, None] - (dlon / (2 * math.pi) * width)[:, None]
+    return row[:, None].expand(ho, wo, kernel_size, kernel_size), col
+
+
+def sampling_table(height: int, width: int, kernel_size: int = 3, stride: int = 1) -> tuple[Tensor, Tensor]:
+    """Bilinear gather table: flat input indices ``(4, N)`` int64 and weights ``(4, N)`` float64.
+
+    ``N = H_out * k * W_out * k`` in the order of the ``(H_out k) x (W_out k)`` tap image.
+    """
+    row, col = tap_coordinates(height, width, kernel_size, stride)
+    row = row.permute(0, 2, 1, 3).reshape(-1)  # (Ho, k, Wo, k): window-local layout
+    col = col.permute(0, 2, 1, 3).reshape(-1)
+    r0, c0 = torch.floor(row), torch.floor(col)
+    fr, fc = row - r0, col - c0
+    idx, wts = [], []
+    for dr, dc, w in ((0, 0, (1 - fr) * (1 - fc)), (0, 1, (1 - fr) * fc), (1, 0, fr * (1 - fc)), (1, 1, fr * fc)):
+        r, c = (r0 + dr).long(), (c0 + dc).long()
+        over = (r < 0) | (r >= height)  # reflect over the pole: mirror the row, turn half way round
+        r = torch.where(r < 0, -1 - r, torch.where(r >= height, 2 * height - 1 - r, r))
+        c = torch.where(over, c + width // 2, c).remainder(width)
+        idx.append(r * width + c)
+        wts.append(w)
+    return torch.stack(idx), torch.stack(wts)
+
+
+def _check_geometry(height: int, width: int, kernel_size: int, stride: int) -> None:
+    if kernel_size < 1 or stride < 1:
+        raise Fly360Error(f"SphereConv2d: kernel_size and stride must be >= 1, got {kernel_size}, {stride}")
+    if height % stride or width % stride or width % 2:
+        raise Fly360Error(
+            f"SphereConv2d: ERP input {height}x{width} must be divisible by the stride {stride} and have an even width"
+        )
+
+
+def _use_sparse(x: Tensor) -> bool:
+    """The CSR path serves CPU inference (no autograd, no tracing); training and export use the gather path."""
+    tracing = torch.jit.is_tracing() or torch.onnx.is_in_onnx_export() or torch.compiler.is_compiling()
+    return x.device.type == "cpu" and not torch.is_grad_enabled() and not tracing and x.dtype == torch.float32
+
+
+def _csr_matrix(index: Tensor, weights: Tensor, n_in: int, out_size: tuple[int, int], k: int) -> Tensor:
+    """The sampling table as a sparse ``(Ho Wo k k, H W)`` matrix, rows in (out row, out col, tap row, tap col)."""
+    ho, wo = out_size
+    n = index.shape[1]
+    # table columns are laid out (ho, ka, wo, kb); row r of the matrix takes table column perm[r]
+    perm = torch.arange(n).reshape(ho, k, wo, k).permute(0, 2, 1, 3).reshape(-1)
+    pos = torch.empty_like(perm)
+    pos[perm] = torch.arange(n)
+    rows = pos.repeat(4)
+    ij = torch.stack([rows, index.cpu().reshape(-1)])
+    coo = torch.sparse_coo_tensor(ij, weights.cpu().reshape(-1), (n, n_in), check_invariants=True).coalesce()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # "sparse CSR support is in beta"
+        return coo.to_sparse_csr()
+
+
+class SphereConv2d(nn.Module):
+    """Spherical ``k x k`` convolution on ERP feature maps ``(B, C, H, W) -> (B, out_ch, H/stride, W/stride)``.
+
+    The input size must be given (``height``, ``width``) because the sampling table depends on it.
+    """
+
+    def __init__(
+        self,
+        in_ch: int,
+        out_ch: int,
+        kernel_size: int = 3,
+        stride: int = 1,
+        *,
+        height: int = 64,
+        width: int = 128,
+        bias: bool = True,
+    ) -> None:
+        super().__init__()
+        self.in_ch, self.out_ch, self.kernel_size, self.stride = in_ch, out_ch, kernel_size, stride
+        self.height, self.width = height, width
+        idx, wts = sampling_table(height, width, kernel_size, stride)
+        self.register_buffer("index", idx, persistent=False)
+        self.register_buffer("weights", wts.float(), persistent=False)
+        conv = nn.Conv2d(in_ch, out_ch, kernel_size, bias=bias)  # default init as for nn.Conv2d
+        self.weight = conv.weight
+        self.bias = conv.bias
+        self._csr: Tensor | None = None  # built on first CPU inference call
+
+    @property
+    def out_size(self) -> tuple[int, int]:
+        return self.height // self.stride, self.width // self.stride
+
+    def _check(self, x: Tensor) -> None:
+        if x.dim() != 4 or tuple(x.shape[1:]) != (self.in_ch, self.height, self.width):
+            raise Fly360Error(
+                f"SphereConv2d expects (B, {self.in_ch}, {self.height}, {self.width}), got {tuple(x.shape)}"
+            )
+
+    def sample(self, x: Tensor) -> Tensor:
+        """The tap image ``(B, C, H_out k, W_out k)``: every k x k block is one output pixel's window."""
+        self._check(x)
+        b, ch = x.shape[0], x.shape[1]
+        flat = x.reshape(b * ch, self.height * self.width)
+        w = self.weights.to(x.dtype)
+        out = flat.index_select(1, self.index[0]) * w[0]
+        for t in range(1, 4):
+            out = out + flat.index_select(1, self.index[t]) * w[t]
+        ho, wo = self.out_size
+        return out.reshape(b, ch, ho * self.kernel_size, wo * self.kernel_size)
+
+    def forward(self, x: Tensor) -> Tensor:
+        if _use_sparse(x):
+            return self._forward_sparse(x)
+        return F.conv2d(self.sample(x), self.weight, self.bias, stride=self.kernel_size)
+
+    def _forward_sparse(self, x: Tensor) -> Tensor:
+        """Inference fast path on CPU: the same sampling as one CSR matrix product, then one GEMM.
+
+        Rows of the matrix are ordered (out row, out col, tap row, tap col), so for each output pixel the
+        k*k*C samples are contiguous and the conv becomes ``(B Ho Wo, k k C) @ (k k C, out)``.
+        """
+        self._check(x)
+        b, ch = x.shape[0], x.shape[1]
+        if self._csr is None:
+            self._csr = _csr_matrix(self.index, self.weights, self.height * self.width, self.out_size, self.kernel_size)
+        ho, wo = self.out_size
+        kk = self.kernel_size**2
+        taps = torch.sparse.mm(self._csr, x.reshape(b * ch, -1).t().to(self._csr.dtype))  # (Ho Wo kk, B C)
+        taps = taps.reshape(ho * wo, kk, b, ch).permute(2, 0, 1, 3).reshape(b * ho * wo, kk * ch).to(x.dtype)
+        w = self.weight.permute(0, 2, 3, 1).reshape(self.out_ch, kk * ch)
+        y = taps @ w.t() if self.bias is None else torch.addmm(self.bias, taps, w.t())
+        return y.reshape(b, ho, wo, self.out_ch).permute(0, 3, 1, 2)
+
+    def extra_repr(self) -> str:
+        return (
+            f"{self.in_ch}, {self.out_ch}, kernel_size={self.kernel_size}, stride={self.stride}, "
+            f"input={self.height}x{self.width}"
+        )

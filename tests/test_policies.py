@@ -1,0 +1,193 @@
+"""Policy networks: registry, shapes, declared rigs, recurrence and reset, gradient flow, parameter counts."""
+
+import math
+
+import pytest
+import torch
+
+from fly360.errors import Fly360Error
+from fly360.policies import OBS_DIM, build, encode_depth, list_policies
+from fly360.policies.convgru import SphericalPad
+from fly360.policies.sphereconv import SphereConv2d
+
+NAMES = list_policies()
+RECURRENT = [n for n in NAMES if n != "vit-fc"]
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    """The test machine's cores are shared; one intra-op thread avoids OpenMP contention stalls."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+# reduced input sizes keep the behavioural tests fast; the default sizes are covered by the shape tests
+SMALL = {
+    "fly360": {"height": 16, "width": 32},
+    "fly360-planar": {"height": 16, "width": 32},
+    "zhang2025-cnn": {"height": 24, "width": 32, "pool": 2},
+    "vit-lstm": {},  # smaller inputs shrink the reduced key map to one token (no gradient to q, k)
+    "vit-fc": {},
+    "cube6": {"size": 16},
+    "fisheye4": {"size": 16},
+}
+
+
+def _inputs(model, batch, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return torch.randn(batch, *model.spec.depth_shape, generator=g), torch.randn(batch, OBS_DIM, generator=g)
+
+
+def test_registry_holds_every_network_of_the_paper():
+    assert set(NAMES) == {"fly360", "fly360-planar", "zhang2025-cnn", "vit-lstm", "vit-fc", "cube6", "fisheye4"}
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_shapes_and_declared_rig(name):
+    model = build(name).eval()
+    rig = model.spec.make_rig()
+    assert (rig.num_views, *rig.image_shape) == model.spec.depth_shape
+    depth, obs = _inputs(model, 3)
+    out, state = model(depth, obs, model.initial_state(3))
+    assert out.shape == (3, 6) and torch.isfinite(out).all()
+    assert tuple(s.shape for s in state) == tuple((3, *s) for s in model.state_shapes())
+    assert len(state) == len(model.state_names)
+
+
+def test_declared_inputs():
+    specs = {n: build(n).spec for n in NAMES}
+    assert (specs["fly360"].rig, specs["fly360"].depth_shape) == ("erp", (1, 64, 128))
+    assert (specs["zhang2025-cnn"].rig, specs["zhang2025-cnn"].fov_deg) == ("pinhole", 90.0)
+    assert specs["vit-lstm"].depth_shape == (1, 60, 90)
+    assert (specs["cube6"].rig, specs["cube6"].channels) == ("cube", 6)
+    assert (specs["fisheye4"].rig, specs["fisheye4"].channels) == ("fisheye4", 4)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_batch_entries_are_independent(name):
+    model = build(name, **SMALL[name]).eval()
+    depth, obs = _inputs(model, 3, seed=1)
+    state = tuple(torch.randn_like(s) for s in model.initial_state(3))
+    with torch.no_grad():
+        out, new = model(depth, obs, state)
+        out1, new1 = model(depth[1:2], obs[1:2], tuple(s[1:2] for s in state))
+    assert torch.allclose(out[1:2], out1, atol=1e-5)
+    for a, b in zip(new, new1, strict=True):
+        assert torch.allclose(a[1:2], b, atol=1e-5)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_recurrence_and_reset(name):
+    model = build(name, **SMALL[name]).eval()
+    depth, obs = _inputs(model, 2, seed=2)
+    with torch.no_grad():
+        fresh, state = model(depth, obs, model.initial_state(2))
+        second, state = model(depth, obs, state)
+        assert torch.equal(model(depth, obs, None)[0], fresh)  # None means a fresh episode
+        if name in RECURRENT:
+            assert not torch.allclose(second, fresh, atol=1e-7)  # the memory matters
+        else:
+            assert torch.allclose(second, fresh) and state == ()
+        state = model.reset(state, torch.tensor([True, False]))
+        if state:
+            assert all(s[0].abs().max() == 0 and s[1].abs().max() > 0 for s in state)
+        again, _ = model(depth, obs, state)
+    assert torch.allclose(again[0], fresh[0], atol=1e-6)
+    if name in RECURRENT:
+        assert not torch.allclose(again[1], fresh[1], atol=1e-7)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_gradients_reach_every_parameter_through_time(name):
+    torch.manual_seed(3)
+    model = build(name, **SMALL[name]).train()
+    state = model.initial_state(2)
+    loss = 0.0
+    for t in range(3):
+        depth, obs = _inputs(model, 2, seed=10 + t)
+        out, state = model(depth, obs, state)
+        loss = loss + out.square().sum()
+    loss.backward()
+    for pname, p in model.named_parameters():
+        assert p.grad is not None and torch.isfinite(p.grad).all(), pname
+        assert p.grad.abs().sum() > 0, pname
+
+
+def test_encode_depth_closed_form():
+    d = torch.tensor([3.0, 0.1, 0.3, 24.0, 100.0, float("nan"), float("inf")])
+    want = torch.tensor([0.4, 9.4, 9.4, 3 / 24 - 0.6, 3 / 24 - 0.6, 3 / 24 - 0.6, 3 / 24 - 0.6])
+    assert torch.allclose(encode_depth(d), want)
+    noisy = encode_depth(torch.full((10000,), 3.0), noise_std=0.02, generator=torch.Generator().manual_seed(0))
+    assert abs(noisy.mean().item() - 0.4) < 2e-3 and abs(noisy.std().item() - 0.02) < 2e-3
+
+
+def _conv(cin, cout, k):
+    return cin * cout * k * k + cout
+
+
+def _gru(h):
+    return 2 * 3 * h * h + 2 * 3 * h
+
+
+def test_fly360_parameter_count_from_the_table():
+    """Closed-form count: convs of the table, flatten -> 256, obs 10 -> 256, GRUCell 256, head 6."""
+    convs = _conv(1, 32, 3) + _conv(32, 64, 3) + _conv(64, 64, 3) + _conv(64, 64, 2) + _conv(64, 128, 3)
+    convs += _conv(128, 128, 3)
+    rest = (10 * 256 + 256) + _gru(256) + (256 * 6 + 6)
+    # spherical "same" padding: 64x128 -> 32x64 -> 16x32 -> 16x32 -> 8x16 -> 8x16 -> 8x16
+    assert build("fly360").num_parameters() == convs + (128 * 8 * 16 * 256 + 256) + rest
+    # no padding: SphereConv still halves (32x64, 16x32), then 14x30 -> 7x15 -> 5x13 -> 3x11
+    assert build("fly360", padding="none").num_parameters() == convs + (128 * 3 * 11 * 256 + 256) + rest
+    # planar convs without padding: 31x63 -> 15x31 -> 13x29 -> 6x14 -> 4x12 -> 2x10: the official ~1.35 M
+    planar = build("fly360-planar", padding="none").num_parameters()
+    assert planar == convs + (128 * 2 * 10 * 256 + 256) + rest
+    assert math.isclose(planar, 1.35e6, rel_tol=0.01)
+
+
+def test_fly360_uses_two_sphereconvs_and_planar_none():
+    count = {n: sum(isinstance(m, SphereConv2d) for m in build(n).modules()) for n in ("fly360", "fly360-planar")}
+    assert count == {"fly360": 2, "fly360-planar": 0}
+
+
+def test_spherical_pad_reads_true_neighbours():
+    h, w = 4, 8
+    x = torch.arange(h * w, dtype=torch.float32).reshape(1, 1, h, w)
+    y = SphericalPad(1)(x)[0, 0]
+    assert y.shape == (h + 2, w + 2)
+    for j in range(w):
+        assert y[0, j + 1] == x[0, 0, 0, (j + w // 2) % w]  # across the north pole: same row, lon + pi
+        assert y[-1, j + 1] == x[0, 0, -1, (j + w // 2) % w]
+    assert torch.equal(y[1:-1, 0], x[0, 0, :, -1]) and torch.equal(y[1:-1, -1], x[0, 0, :, 0])  # longitude wraps
+
+
+def test_bad_builds_and_inputs_are_refused():
+    with pytest.raises(Fly360Error, match="unknown policy"):
+        build("fly361")
+    with pytest.raises(Fly360Error, match="no option"):
+        build("fly360", depth=3)
+    with pytest.raises(Fly360Error, match="padding"):
+        build("fly360", padding="reflect")
+    with pytest.raises(Fly360Error, match="integer"):
+        build("cube6", size=64.5)
+    with pytest.raises(Fly360Error, match="too small"):
+        build("zhang2025-cnn", height=8, width=8)
+    model = build("fly360")
+    with pytest.raises(Fly360Error, match="depth must be"):
+        model(torch.zeros(1, 1, 32, 64), torch.zeros(1, OBS_DIM))
+    with pytest.raises(Fly360Error, match="observation"):
+        model(torch.zeros(1, 1, 64, 128), torch.zeros(1, 9))
+    with pytest.raises(Fly360Error, match="state"):
+        model(torch.zeros(2, 1, 64, 128), torch.zeros(2, OBS_DIM), model.initial_state(1))
+
+
+def test_pool_option_equals_the_network_on_the_max_pooled_image():
+    pooled = build("fly360", height=32, width=64, pool=2).eval()
+    small = build("fly360", height=16, width=32).eval()
+    small.load_state_dict(pooled.state_dict())
+    depth, obs = _inputs(pooled, 2, seed=4)
+    with torch.no_grad():
+        a, _ = pooled(depth, obs)
+        b, _ = small(torch.nn.functional.max_pool2d(depth, 2), obs)
+    assert pooled.spec.depth_shape == (1, 32, 64) and torch.allclose(a, b, atol=1e-6)
