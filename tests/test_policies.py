@@ -14,15 +14,6 @@ NAMES = list_policies()
 RECURRENT = [n for n in NAMES if n != "vit-fc"]
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """The test machine's cores are shared; one intra-op thread avoids OpenMP contention stalls."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 # reduced input sizes keep the behavioural tests fast; the default sizes are covered by the shape tests
 SMALL = {
     "fly360": {"height": 16, "width": 32},

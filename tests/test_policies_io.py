@@ -14,15 +14,6 @@ from fly360.policies import OBS_DIM, build, describe, export_onnx, list_policies
 from fly360.policies.export import io_names
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """The test machine's cores are shared; one intra-op thread avoids OpenMP contention stalls."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def _rollout(model, steps=3, batch=2, seed=0):
     g = torch.Generator().manual_seed(seed)
     state, outs = model.initial_state(batch), []

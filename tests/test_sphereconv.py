@@ -11,15 +11,6 @@ from fly360.errors import Fly360Error
 from fly360.policies.sphereconv import SphereConv2d, tap_coordinates
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """The test machine's cores are shared; one intra-op thread avoids OpenMP contention stalls."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def _pixel_to_latlon(row, col, h, w):
     """ERP convention (design section 2) for continuous pixel-index coordinates (centre of pixel i at i)."""
     return math.pi / 2 - math.pi * (row + 0.5) / h, math.pi - 2 * math.pi * (col + 0.5) / w
