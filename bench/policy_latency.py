@@ -2,6 +2,13 @@
 
     python bench/policy_latency.py                 # every network + the fly360 padding variant, 1 thread
     python bench/policy_latency.py --only fly360 --repeats 500
+    python bench/policy_latency.py --fast-path --repeats 960   # fly360 inference variants, interleaved
+
+``fly360[fast]`` is :func:`fly360.policies.inference.optimize_for_inference` (deployment runtime only).
+``--fast-path`` compares ways of speeding up ``fly360`` against the fp32 network in the same run: the variants
+take turns, one 16-step flight each, so a load change on the shared machine hits every variant alike; each row
+reports its median/min ratio to the fp32 baseline and its action error over a park-scene flight (network
+rescaled to unit activations and 2 m/s action RMS, see ``rescale_to_unit_activations``).
 
 One decision = one recurrent step (encoded depth + 10-D observation + state -> action, new state), in
 ``torch.inference_mode`` after a warm-up; latency is the median over ``--repeats`` calls (wall clock, and the
@@ -16,12 +23,17 @@ import json
 import platform
 import statistics
 import time
+import warnings
+from collections.abc import Callable
 
 import torch
+from torch import nn
 
-from fly360.policies import OBS_DIM, build, list_policies
+from fly360.policies import OBS_DIM, Policy, build, list_policies
+from fly360.policies.export import _Step  # the step graph that ONNX export traces
+from fly360.policies.inference import optimize_for_inference, park_sequence, rescale_to_unit_activations, rollout
 
-VARIANTS = {"fly360[padding=none]": ("fly360", {"padding": "none"})}
+VARIANTS = {"fly360[padding=none]": ("fly360", {"padding": "none"}), "fly360[fast]": ("fly360", {"fast": True})}
 
 
 def _time_calls(fn, repeats: int, warmup: int) -> tuple[list[float], list[float]]:
@@ -38,8 +50,11 @@ def _time_calls(fn, repeats: int, warmup: int) -> tuple[list[float], list[float]
 
 
 def measure(name: str, overrides: dict, repeats: int, batches: tuple[int, ...], batch_repeats: int) -> dict:
+    overrides = dict(overrides)
+    fast = overrides.pop("fast", False)
     model = build(name, **overrides).eval()
-    row: dict = {"network": name, "overrides": overrides, "params": model.num_parameters()}
+    model = optimize_for_inference(model) if fast else model
+    row: dict = {"network": name, "overrides": overrides, "fast": fast, "params": model.num_parameters()}
     row["input"] = list(model.spec.depth_shape)
     with torch.inference_mode():
         for b in (1, *batches):
@@ -60,6 +75,88 @@ def measure(name: str, overrides: dict, repeats: int, batches: tuple[int, ...], 
     return row
 
 
+def _jit_frozen(policy: Policy) -> Callable:
+    """``torch.jit.trace`` + ``freeze`` + ``optimize_for_inference`` (SphereConv traces as its gather path)."""
+    example = (torch.zeros(1, *policy.spec.depth_shape), torch.zeros(1, OBS_DIM), *policy.initial_state(1))
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        graph = torch.jit.optimize_for_inference(torch.jit.freeze(torch.jit.trace(_Step(policy).eval(), example)))
+
+    def run(depth: torch.Tensor, obs: torch.Tensor, state: tuple) -> tuple:
+        action, *new_state = graph(depth, obs, *state)
+        return action, tuple(new_state)
+
+    return run
+
+
+def _quantize_dynamic(policy: Policy) -> Callable:
+    """Stock dynamic int8 quantisation of every ``nn.Linear`` (activations quantised per call, per tensor)."""
+    fresh = build(policy.name, **policy.overrides).eval()
+    fresh.load_state_dict(policy.state_dict())
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # torch.ao.quantization is deprecated in favour of torchao
+        return torch.ao.quantization.quantize_dynamic(fresh, {nn.Linear}, dtype=torch.qint8)
+
+
+def _channels_last(policy: Policy) -> Callable:
+    fresh = build(policy.name, **policy.overrides).eval()
+    fresh.load_state_dict(policy.state_dict())
+    fresh = fresh.to(memory_format=torch.channels_last)
+    return lambda d, o, s: fresh(d.contiguous(memory_format=torch.channels_last), o, s)
+
+
+DTYPE = {"fp32": "float32", "fp16": "float16", "bf16": "bfloat16", "int8": "int8"}
+FAST_PATH: dict[str, Callable[[Policy], Callable]] = {
+    "eager fp32 (baseline)": lambda p: p,
+    "eager, channels_last": _channels_last,
+    "eager, quantize_dynamic int8 Linear": _quantize_dynamic,
+    "jit trace+freeze": _jit_frozen,
+    **{
+        f"fast: conv {c}, proj {p}" + (" (default)" if (c, p) == ("bf16", "int8") else ""): (
+            lambda pol, c=c, p=p: optimize_for_inference(pol, DTYPE[c], DTYPE[p])
+        )
+        for c in ("fp32", "bf16")
+        for p in ("fp32", "fp16", "bf16", "int8")
+    },
+}
+
+
+def fast_path(repeats: int, steps: int = 16) -> list[dict]:
+    """Interleaved batch-1 timing of every :data:`FAST_PATH` variant of ``fly360`` on a park-scene flight."""
+    torch.manual_seed(0)
+    policy = build("fly360").eval()
+    depth, obs = park_sequence(policy, steps)
+    rescale_to_unit_activations(policy, depth, obs)
+    reference, _ = rollout(policy, depth, obs)
+    runs = {label: make(policy) for label, make in FAST_PATH.items()}
+    rows = {label: {"label": label, "wall": [], "cpu": []} for label in runs}
+    with torch.inference_mode():
+        for label, run in runs.items():
+            state, actions = policy.initial_state(1), []
+            for d, o in zip(depth, obs, strict=True):
+                a, state = run(d, o, state)
+                actions.append(a)
+            err = (torch.stack(actions) - reference).abs()
+            rows[label] |= {"action_err_max": err.max().item(), "action_err_mean": err.mean().item()}
+        for block in range(1 + -(-repeats // steps)):  # block 0 is the warm-up
+            for label, run in runs.items():  # one flight per variant in turn: same load, warm caches
+                state = policy.initial_state(1)
+                for d, o in zip(depth, obs, strict=True):
+                    t0, c0 = time.perf_counter(), time.thread_time()
+                    _, state = run(d, o, state)
+                    if block:
+                        rows[label]["cpu"].append(time.thread_time() - c0)
+                        rows[label]["wall"].append(time.perf_counter() - t0)
+    base = statistics.median(rows["eager fp32 (baseline)"]["wall"])
+    base_min = min(rows["eager fp32 (baseline)"]["wall"])
+    for row in rows.values():
+        wall, cpu = row.pop("wall"), row.pop("cpu")
+        row["median_ms"], row["min_ms"] = statistics.median(wall) * 1e3, min(wall) * 1e3
+        row["cpu_median_ms"] = statistics.median(cpu) * 1e3
+        row["median_ratio"], row["min_ratio"] = statistics.median(wall) / base, min(wall) / base_min
+    return list(rows.values())
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--only", nargs="*", help="networks to run (registry names or variant labels)")
@@ -67,8 +164,29 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=300, help="batch-1 calls timed per network")
     ap.add_argument("--batch-repeats", type=int, default=3, help="calls timed per network at batch 32 / 256")
     ap.add_argument("--batches", type=int, nargs="*", default=[32, 256])
+    ap.add_argument("--fast-path", action="store_true", help="only the interleaved fly360 inference-variant table")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    if args.fast_path:
+        rows = fast_path(args.repeats)
+        cols = ("median", "min", "cpu", "med/fp32", "min/fp32", "err max", "err mean")
+        print(f"{'fly360 variant':<46}" + "".join(f" {c:>8}" for c in cols))
+        for r in rows:
+            ms = "".join(
+                f" {r[k]:>8.2f}" for k in ("median_ms", "min_ms", "cpu_median_ms", "median_ratio", "min_ratio")
+            )
+            print(f"{r['label']:<46}{ms} {r['action_err_max']:>8.1e} {r['action_err_mean']:>8.1e}")
+        print(
+            json.dumps(
+                {
+                    "bench": "policy_latency_fast_path",
+                    "threads": args.threads,
+                    "torch": torch.__version__,
+                    "results": rows,
+                }
+            )
+        )
+        return
     jobs = {n: (n, {}) for n in list_policies()} | VARIANTS
     if args.only:
         unknown = set(args.only) - set(jobs)
