@@ -17,6 +17,7 @@ from torch import Tensor
 from fly360.geometry import world_to_heading
 from fly360.policies import Policy, State, encode_depth
 from fly360.render import render
+from fly360.scene.distance import nearest_obstacle
 from fly360.scene.primitives import SceneBatch
 from fly360.sim import DroneState, camera_pose, heading_velocity, observation
 from fly360.sim.views import target_velocity
@@ -64,6 +65,7 @@ class PolicyController:
         self.generator = generator
         self.hidden: State | None = None
         self.last_depth: Tensor | None = None  # (B, V, H, W) metres, for logging and videos
+        self.checkpoint = False  # training: recompute the network's activations in backward (saves memory)
 
     def reset(self, batch_size: int, done: Tensor | None = None) -> None:
         if done is None or self.hidden is None:
@@ -92,7 +94,12 @@ class PolicyController:
         p = next(self.policy.parameters())
         x = encode_depth(depth.to(p.device, p.dtype), self.settings.depth_noise, self.generator)
         obs = situation.observation().to(p.device, p.dtype)
-        out, self.hidden = self.policy(x, obs, self.hidden)
+        if self.checkpoint and torch.is_grad_enabled():
+            from torch.utils.checkpoint import checkpoint
+
+            out, self.hidden = checkpoint(self.policy, x, obs, self.hidden, use_reentrant=False)
+        else:
+            out, self.hidden = self.policy(x, obs, self.hidden)
         out = out.to(situation.state.p.dtype)
         return out[:, :3], out[:, 3:]
 
@@ -107,3 +114,89 @@ class GoalTracker:
         s = situation.state
         u = world_to_heading(target_velocity(s, situation.goal, situation.max_speed), s.yaw)
         return u, heading_velocity(s)
+
+
+@dataclass
+class OracleSettings:
+    """Gains of the privileged reference; accelerations in m/s^2, times in s, distances in m."""
+
+    gain: float = 1.5  # 1/s, velocity tracking toward the clipped goal velocity
+    horizon: float = 2.5  # look-ahead for moving obstacles
+    margin: float = 0.6  # wanted miss distance beyond both radii
+    hold: float = 2.0  # within hold * (radii + margin) of a sphere's course, goal tracking cannot pull back in
+    dodge: float = 14.0  # acceleration away from a predicted hit at zero miss distance
+    static_range: float = 1.0  # repulsion from static geometry inside this clearance
+    static_gain: float = 12.0
+    damping: float = 4.0  # 1/s, on the velocity toward a near static obstacle
+    max_acceleration: float = 12.0
+    dodge_floor: float = 2.0  # below this height above the ground, dodges never point down
+
+
+class OracleController:
+    """``oracle`` reference: sees every obstacle's position and velocity (privileged; no camera).
+
+    An acceleration-level potential field on top of goal tracking: each moving sphere whose relative
+    straight-line motion passes within ``radius + drone_radius + margin`` inside the horizon pushes the drone
+    along the miss vector (sideways when head-on), more strongly the closer and sooner the miss; static
+    geometry within ``static_range`` repels along its normal with damping. The acceleration is issued as
+    ``u = v + a / k`` with ``v_hat = v`` (exact velocity), so the simulator commands exactly ``a``.
+    """
+
+    def __init__(self, settings: OracleSettings | None = None, drone_radius: float = 0.15, k: float = 1.0) -> None:
+        self.settings = settings or OracleSettings()
+        self.drone_radius, self.k = drone_radius, k
+
+    def reset(self, batch_size: int, done: Tensor | None = None) -> None:
+        pass
+
+    @torch.no_grad()
+    def act(self, situation: Situation) -> tuple[Tensor, Tensor]:
+        s, st, scenes = self.settings, situation.state, situation.scenes
+        p, v = st.p, st.v
+        acc = s.gain * (target_velocity(st, situation.goal, situation.max_speed) - v)
+
+        # Moving spheres: closest approach of the relative straight-line motion.
+        valid, _, _ = scenes.masks()
+        w = v[:, None] - scenes.sphere_velocity.to(p.dtype)
+        moving = valid & (scenes.sphere_velocity.abs().sum(-1) > 1e-6)
+        rel = p[:, None] - scenes.sphere_center.to(p.dtype)
+        tca = (-(rel * w).sum(-1) / (w * w).sum(-1).clamp_min(1e-9)).clamp(0.0, s.horizon)
+        miss = rel + w * tca[..., None]
+        dist = torch.linalg.norm(miss, dim=-1)
+        reach = scenes.sphere_radius.to(p.dtype) + self.drone_radius + s.margin
+        threat = moving & (dist < reach)
+        side = torch.linalg.cross(w, torch.tensor([0.0, 0.0, 1.0], dtype=p.dtype).expand_as(w), dim=-1)
+        side = torch.where(torch.linalg.norm(side, dim=-1, keepdim=True) > 1e-6, side, torch.ones_like(side))
+        away = torch.where(dist[..., None] > 1e-3, miss, side)
+        ground = torch.where(scenes.has_ground, scenes.ground_z, torch.full_like(scenes.ground_z, -1e9)).to(p.dtype)
+        height = p[:, 2] - ground
+        low = (height < s.dodge_floor)[:, None, None]
+        away = torch.cat([away[..., :2], torch.where(low, away[..., 2:].clamp(min=0.0), away[..., 2:])], -1)
+        # Never dodge into nearby static geometry: drop the part of the escape that points into it.
+        near = nearest_obstacle(p[:, None], scenes)
+        d, n = near.distance[:, 0] - self.drone_radius, near.normal[:, 0]
+        walled = ((d < 2.0 * s.static_range) & (near.velocity[:, 0].abs().sum(-1) == 0))[:, None, None]
+        into = (away * n[:, None]).sum(-1, keepdim=True).clamp(max=0.0)
+        away = torch.where(walled, away - into * n[:, None], away)
+        away = torch.where(torch.linalg.norm(away, dim=-1, keepdim=True) > 1e-6, away, side)
+        away = away / torch.linalg.norm(away, dim=-1, keepdim=True).clamp_min(1e-9)
+        # While a sphere is (nearly) on course, the goal must not pull the drone back onto its line.
+        watch = (moving & (dist < s.hold * reach) & (tca < s.horizon))[..., None]
+        pull = (acc[:, None] * away).sum(-1, keepdim=True).clamp(max=0.0)  # (B, Ns, 1) goal pull into the line
+        acc = acc - (pull * away * watch).sum(1)
+        urgency = (1.0 - dist / reach).clamp(0.0, 1.0) * (1.0 - tca / s.horizon).clamp(0.2, 1.0)
+        acc = acc + s.dodge * (urgency * threat)[..., None].mul(away).sum(1)
+
+        # Static geometry (and anything else close): repulsion with damping of the approach.
+        close = (d < s.static_range) & torch.isfinite(d)
+        approach = ((v - near.velocity[:, 0]) * n).sum(-1).clamp(max=0.0)
+        push = s.static_gain * (s.static_range - d).clamp(min=0.0) - s.damping * approach
+        acc = acc + torch.where(close[:, None], push[:, None] * n, torch.zeros_like(acc))
+
+        gap = height - self.drone_radius
+        floor = s.static_gain * (s.static_range - gap).clamp(min=0.0) - s.damping * v[:, 2].clamp(max=0.0)
+        acc[:, 2] = acc[:, 2] + torch.where(gap < s.static_range, floor, torch.zeros_like(floor))
+        norm = torch.linalg.norm(acc, dim=-1, keepdim=True)
+        acc = acc * (s.max_acceleration / norm.clamp_min(1e-9)).clamp(max=1.0)
+        vh = heading_velocity(st)
+        return vh + world_to_heading(acc, st.yaw) / self.k, vh

@@ -1,0 +1,79 @@
+"""``fly360 bench`` (one setting or a suite) and ``fly360 replay`` (video and trajectory plot of a run)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from fly360.bench.methods import REFERENCES
+from fly360.bench.suites import SUITES
+from fly360.errors import Fly360Error
+from fly360.tasks import ENVS, TASKS, TaskSpec
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bench", help="run the benchmark: one setting, or a suite (--suite)",
+                       description="Run a method on hover / follow / film; all trials as one batch.")  # fmt: skip
+    p.add_argument("--method", default=None, help=f"label of the method ({', '.join(REFERENCES)} need no checkpoint)")
+    p.add_argument("--checkpoint", default=None, help="policy checkpoint directory (for a learned method)")
+    p.add_argument("--task", default="hover", help=f"one of {', '.join(TASKS)}")
+    p.add_argument("--env", default="park", help=f"world: one of {', '.join(ENVS)}")
+    p.add_argument("--scene", default=None, metavar="FILE.json", help="a scene file instead of --env")
+    p.add_argument("--objects", type=int, default=None, help="launched obstacles K (hover/film default 3)")
+    p.add_argument("--speed", type=float, default=None, help="obstacle speed (hover, film) or target speed (follow)")
+    p.add_argument("--radius", type=float, default=0.3, help="launched obstacle radius (m)")
+    p.add_argument("--depth-noise", type=float, default=0.0, help="gamma: depth noise N(0, (gamma mean D)^2)")
+    p.add_argument("--trials", type=int, default=10)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--duration", type=float, default=None, help="episode length in s (default 120; short for tests)")
+    p.add_argument("--suite", choices=list(SUITES), default=None, help="run a whole suite instead of one setting")
+    p.add_argument("--checkpoints", default=None, help="suite: folder of checkpoint directories (one per method)")
+    p.add_argument("--methods", default=None, help="suite: comma-separated subset of methods to run")
+    p.add_argument("--plot", action="store_true", help="also draw the run's trajectory plot")
+    p.add_argument("--out", required=True, help="output folder")
+    p.set_defaults(func=_bench)
+
+    r = sub.add_parser("replay", help="video of one episode of a benchmark run (ERP depth + top-down view)")
+    r.add_argument("run", help="run directory written by fly360 bench")
+    r.add_argument("--episode", type=int, default=0, help="trial index")
+    r.add_argument("--out", required=True, help="video file (.mp4, or .gif)")
+    r.add_argument("--stride", type=int, default=1, help="use every n-th control step")
+    r.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
+    r.add_argument("--plot", default=None, help="also write the run's trajectory plot to this PNG")
+    r.set_defaults(func=_replay)
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from fly360.bench.protocol import Setting, run, save
+    from fly360.bench.suites import run_suite
+
+    if args.suite is not None:
+        methods = [m.strip() for m in args.methods.split(",")] if args.methods else None
+        doc = run_suite(args.suite, args.out, checkpoints=args.checkpoints, methods=methods, trials=args.trials,
+                        seed=args.seed, duration=args.duration)  # fmt: skip
+        print(f"suite {args.suite}: {len(doc['runs'])} runs in {doc['wall_s']:.1f} s -> {args.out}/tables.md")
+        return 0
+    if args.method is None:
+        raise Fly360Error("--method is required (or --suite)")
+    spec = TaskSpec(args.task, args.env, args.scene, args.objects, args.speed, args.radius,
+                    120.0 if args.duration is None else args.duration)  # fmt: skip
+    setting = Setting(spec.resolved(), args.method, args.checkpoint, args.trials, args.seed, args.depth_noise)
+    result = run(setting)
+    path = save(result, args.out)
+    if args.plot:
+        from fly360.bench.replay import plot_run
+
+        plot_run(args.out, f"{args.out}/trajectories.png")
+    print(result.line())
+    print(json.dumps({"results": str(path), **{k: result.summary[k] for k in ("sr", "ct", "successes", "trials")}}))
+    return 0
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from fly360.bench.replay import plot_run, replay
+
+    path = replay(args.run, args.episode, args.out, stride=args.stride, max_frames=args.max_frames)
+    print(f"wrote {path}")
+    if args.plot:
+        print(f"wrote {plot_run(args.run, args.plot)}")
+    return 0

@@ -1,0 +1,175 @@
+"""One benchmark run: a method on one setting, all trials as one batch; ``results.json`` + ``episodes.npz``.
+
+A run directory holds ``results.json`` (settings, seeds, summary with ``sr`` and ``ct``, every episode and
+its layout), ``episodes.npz`` (the time-major recordings: positions, goals, obstacles, collisions, for
+replays and plots) and ``scenes/trial_XX.json`` (each trial's static world, so a replay needs nothing else).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from fly360.bench.methods import REFERENCES, make_controller
+from fly360.bench.metrics import episode_metrics, summarize
+from fly360.control import Controller
+from fly360.errors import Fly360Error
+from fly360.scene.io import save_scene
+from fly360.sim import up_vector
+from fly360.tasks import TaskBatch, TaskSpec
+
+FORMAT = "fly360-bench-run"
+RECORDED = ("p", "v", "a", "yaw", "goal", "subject", "dt", "hit", "clearance", "obstacles")
+
+
+@dataclass(frozen=True)
+class Setting:
+    """A method on one task setting."""
+
+    spec: TaskSpec
+    method: str = "no-avoid"
+    checkpoint: str | None = None
+    trials: int = 10
+    seed: int = 0
+    depth_noise: float = 0.0  # gamma of the robustness study
+
+    def label(self) -> str:
+        s = self.spec.resolved()
+        parts = [s.task, s.env, f"k{s.objects}", f"s{s.speed:g}"]
+        if s.radius != 0.3:
+            parts.append(f"r{s.radius:g}")
+        if self.depth_noise:
+            parts.append(f"g{self.depth_noise:g}")
+        return "-".join(parts)
+
+    def describe(self) -> str:
+        s = self.spec.resolved()
+        what = "target" if s.task == "follow" else "obstacles"
+        noise = f" gamma={self.depth_noise:g}" if self.depth_noise else ""
+        return f"{self.method} {s.task} {s.env} K={s.objects} {what} {s.speed:g} m/s r={s.radius:g}{noise}"
+
+
+@dataclass
+class Run:
+    setting: Setting
+    summary: dict
+    episodes: list[dict]
+    record: dict[str, np.ndarray]
+    batch: TaskBatch
+    wall_s: float
+    meta: dict = field(default_factory=dict)
+
+    def line(self) -> str:
+        s = self.summary
+        return (
+            f"{self.setting.describe()}: SR {s['successes']}/{s['trials']}  CT {s['ct']:.2f} s  "
+            f"track {s['tracking_error']:.2f} m  min clear {s['min_clearance_worst']:.2f} m  "
+            f"speed {s['mean_speed']:.2f} m/s  ({self.setting.trials} trials, seed {self.setting.seed}, "
+            f"{self.wall_s:.1f} s)"
+        )
+
+
+@contextmanager
+def single_thread():
+    """Per-step tensors are tiny: waking torch's worker threads costs more than it saves (and some reductions
+    hit a multi-millisecond wake-up on a busy 2-core machine), so benchmark loops run torch on one thread."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def run(setting: Setting, controller: Controller | None = None, *, duration: float | None = None) -> Run:
+    """Run every trial of ``setting`` as one batch and compute the metrics (``duration`` overrides the spec's)."""
+    spec = setting.spec if duration is None else TaskSpec(**{**asdict(setting.spec), "duration": duration})
+    setting = Setting(spec.resolved(), setting.method, setting.checkpoint, setting.trials, setting.seed,
+                      setting.depth_noise)  # fmt: skip
+    if not isinstance(setting.trials, int) or setting.trials < 1:
+        raise Fly360Error(f"trials must be a positive integer, got {setting.trials!r}")
+    if controller is None:
+        controller = make_controller(setting.method, setting.checkpoint, depth_noise=setting.depth_noise,
+                                     seed=setting.seed)  # fmt: skip
+    start = time.perf_counter()
+    with torch.no_grad(), single_thread():
+        batch = TaskBatch(setting.spec, setting.trials, setting.seed)
+        controller.reset(batch.trials)
+        situation = batch.situation()
+        steps: dict[str, list] = {k: [] for k in (*RECORDED, "up")}
+        while not batch.done:
+            u, v_hat = controller.act(situation)
+            rec = batch.advance(u, v_hat)
+            for key in RECORDED:
+                steps[key].append(getattr(rec, key))
+            steps["up"].append(up_vector(batch.state))
+            situation = batch.situation()
+    record = {k: torch.stack(v).numpy() for k, v in steps.items()}
+    episodes = episode_metrics(record["hit"], record["dt"], record["p"], record["goal"], record["v"],
+                               record["a"], record["clearance"], batch.drone_radius)  # fmt: skip
+    for i, ep in enumerate(episodes):
+        ep["trial"], ep["world_seed"] = i, batch.world_seeds[i]
+    return Run(setting, summarize(episodes), episodes, record, batch, time.perf_counter() - start)
+
+
+def save(result: Run, out: str | Path) -> Path:
+    """Write the run directory (``results.json``, ``episodes.npz``, ``scenes/``); returns ``results.json``."""
+    out = Path(out)
+    try:
+        (out / "scenes").mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise Fly360Error(f"cannot create output folder {out} ({exc})") from None
+    b = result.batch
+    for i, w in enumerate(b.worlds):
+        save_scene(w, out / "scenes" / f"trial_{i:02d}.json")
+    np.savez_compressed(out / "episodes.npz", **result.record)
+    s = result.setting
+    doc = {
+        "format": FORMAT,
+        "version": 1,
+        "setting": {
+            "method": s.method,
+            "checkpoint": s.checkpoint,
+            "trials": s.trials,
+            "depth_noise": s.depth_noise,
+            "reference": s.method in REFERENCES,
+            **b.spec.to_dict(),
+            "max_speed": b.spec.max_speed,
+            "rate_hz": 1.0 / b.cfg.dt_mean,
+            "steps": b.steps,
+            "drone_radius": b.drone_radius,
+            "safety_radius": b.safety_radius,
+            "obstacle_speed": b.spec.launch_settings().speed,
+            "label": s.label(),
+        },  # fmt: skip
+        "seeds": {"seed": s.seed, "world_seeds": b.world_seeds, "torch_seed": b.torch_seed},
+        "summary": result.summary,
+        "episodes": result.episodes,
+        "layouts": [lay.to_dict() for lay in b.layouts],
+        "launches": b.launcher.launches.sum(1).tolist(),
+        "wall_s": round(result.wall_s, 3),
+        "line": result.line(),
+    }
+    path = out / "results.json"
+    path.write_text(json.dumps(doc, indent=1))
+    return path
+
+
+def load_results(run_dir: str | Path) -> dict:
+    """The parsed ``results.json`` of a run directory (clear error when it is not one)."""
+    path = Path(run_dir) / "results.json"
+    if not path.is_file():
+        raise Fly360Error(f"{run_dir}: not a benchmark run directory (no results.json)")
+    try:
+        doc = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise Fly360Error(f"{path}: invalid JSON ({exc})") from None
+    if doc.get("format") != FORMAT:
+        raise Fly360Error(f"{path}: not a fly360 benchmark result (format {doc.get('format')!r})")
+    return doc

@@ -1,0 +1,109 @@
+"""Suites: the paper's three tables, the depth-noise robustness study and the obstacle-size sweep.
+
+Each suite is a list of :class:`~fly360.tasks.TaskSpec` (plus a depth-noise level); :func:`run_suite` runs
+them for every method and writes one run directory per (method, setting) and the comparison tables.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from fly360.bench.methods import REFERENCES
+from fly360.bench.protocol import Run, Setting, run, save
+from fly360.errors import Fly360Error
+from fly360.tasks import TaskSpec
+
+GAMMAS = (0.0, 0.05, 0.1, 0.2)
+RADII = (0.01, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5)
+
+
+@dataclass(frozen=True)
+class Entry:
+    spec: TaskSpec
+    depth_noise: float = 0.0
+
+
+def paper_suite() -> list[Entry]:
+    """Every setting of the paper's hover, follow and film tables (16 settings)."""
+    out = [Entry(TaskSpec("hover", env, objects=k, speed=s)) for env in ("park", "urban") for k in (3, 6)
+           for s in (2.5, 5.0)]  # fmt: skip
+    out += [Entry(TaskSpec("follow", env, speed=s)) for env in ("forest", "factory") for s in (1.5, 3.0)]
+    out += [Entry(TaskSpec("film", env, speed=s)) for env in ("park", "forest") for s in (3.0, 6.0)]
+    return out
+
+
+def robustness_suite() -> list[Entry]:
+    """The paper's three robustness settings (film forest, hover park, follow factory) at each gamma.
+
+    The paper does not give their speeds / obstacle counts; we use film 3 m/s, hover K=6 at 2.5 m/s (the hover
+    cell whose Fly360 CT matches the table's gamma = 0 row) and follow 1.5 m/s."""
+    base = [TaskSpec("film", "forest", speed=3.0), TaskSpec("hover", "park", objects=6, speed=2.5),
+            TaskSpec("follow", "factory", speed=1.5)]  # fmt: skip
+    return [Entry(spec, g) for g in GAMMAS for spec in base]
+
+
+def obstacle_size_suite() -> list[Entry]:
+    """Hover CT versus obstacle radius at 5 m/s (park, K=6: the paper does not name scene or count)."""
+    return [Entry(TaskSpec("hover", "park", objects=6, speed=5.0, radius=r)) for r in RADII]
+
+
+SUITES: dict[str, Callable[[], list[Entry]]] = {
+    "paper": paper_suite,
+    "robustness": robustness_suite,
+    "obstacle-size": obstacle_size_suite,
+}
+
+
+def find_checkpoints(root: str | Path | None) -> dict[str, str]:
+    """``label -> directory`` for every sub-directory of ``root`` holding a policy checkpoint (``config.json``)."""
+    if root is None:
+        return {}
+    root = Path(root)
+    if not root.is_dir():
+        raise Fly360Error(f"--checkpoints {root}: not a directory")
+    found = {d.name: str(d) for d in sorted(root.iterdir()) if (d / "config.json").is_file()}
+    if (root / "config.json").is_file():
+        found[root.name] = str(root)
+    return found
+
+
+def run_suite(name: str, out: str | Path, *, checkpoints: str | Path | None = None, methods: list[str] | None = None,
+              trials: int = 10, seed: int = 0, duration: float | None = None,
+              log: Callable[[str], None] = print) -> dict:  # fmt: skip
+    """Run suite ``name`` for the checkpoints under ``checkpoints`` and the references (or only ``methods``).
+
+    Writes ``OUT/<method>/<setting>/`` run directories, ``OUT/suite.json`` (every summary) and
+    ``OUT/tables.md`` (our figures beside the paper's). Depth-blind references run only at gamma 0.
+    """
+    if name not in SUITES:
+        raise Fly360Error(f"unknown suite {name!r} (one of {', '.join(SUITES)})")
+    found = find_checkpoints(checkpoints)
+    wanted = methods or [*found, *REFERENCES]
+    for m in wanted:
+        if m not in found and m not in REFERENCES:
+            raise Fly360Error(f"method {m!r} has no checkpoint under {checkpoints} (found: {', '.join(found) or '-'})")
+    out = Path(out)
+    rows, start = [], time.perf_counter()
+    for method in wanted:
+        for entry in SUITES[name]():
+            if method in REFERENCES and entry.depth_noise > 0:
+                continue
+            setting = Setting(entry.spec, method, found.get(method), trials, seed, entry.depth_noise)
+            result: Run = run(setting, duration=duration)
+            save(result, out / method / setting.label())
+            log(result.line())
+            rows.append({"method": method, "label": setting.label(), "depth_noise": entry.depth_noise,
+                         "spec": result.batch.spec.to_dict(), "summary": result.summary,
+                         "wall_s": round(result.wall_s, 3)})  # fmt: skip
+    doc = {"suite": name, "trials": trials, "seed": seed, "duration": duration, "methods": wanted, "runs": rows,
+           "wall_s": round(time.perf_counter() - start, 3)}  # fmt: skip
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "suite.json").write_text(json.dumps(doc, indent=1))
+    from fly360.bench.tables import write_tables
+
+    write_tables(doc, out / "tables.md")
+    return doc

@@ -1,0 +1,204 @@
+"""Benchmark: metric definitions on hand-made episodes, determinism, the references, CLI end to end."""
+
+import json
+
+import numpy as np
+import pytest
+
+from fly360.bench.metrics import episode_metrics, summarize
+from fly360.bench.protocol import Setting, run
+from fly360.bench.tables import read_paper, task_table
+from fly360.cli import main
+from fly360.scene.io import save_scene
+from fly360.scene.primitives import Box, Plane, Scene
+from fly360.tasks import TaskSpec
+
+
+def _episode(hit_rows, dt=0.1):
+    hit = np.array(hit_rows, bool).T  # (T, B)
+    t, b = hit.shape
+    z = np.zeros((t, b, 3))
+    return hit, np.full((t, b), dt), z, z, z, z, np.full((t, b), 2.0)
+
+
+def test_sr_and_ct_follow_the_paper_definitions():
+    # Trial 0: two separate contacts, 3 steps in collision; trial 1: none; trial 2: one contact of 1 step.
+    hit, dt, p, goal, v, a, clear = _episode([[0, 1, 1, 0, 1, 0], [0] * 6, [0, 0, 0, 0, 0, 1]])
+    eps = episode_metrics(hit, dt, p, goal, v, a, clear, 0.15)
+    assert [e["collided"] for e in eps] == [True, False, True]
+    assert [e["collisions"] for e in eps] == [2, 0, 1]
+    assert [e["collision_time"] for e in eps] == pytest.approx([0.3, 0.0, 0.1])
+    s = summarize(eps)
+    assert s["sr"] == pytest.approx(1 / 3, abs=1e-6) and s["successes"] == 1 and s["trials"] == 3
+    assert s["ct"] == pytest.approx(
+        (0.3 + 0.0 + 0.1) / 3, abs=1e-6
+    )  # mean over all trials, collision-free ones count 0
+
+
+def test_tracking_clearance_speed_and_jerk_on_a_hand_made_trajectory():
+    t = 5
+    dt = np.full((t, 1), 0.5)
+    p = np.zeros((t, 1, 3))
+    goal = np.zeros((t, 1, 3))
+    goal[:, 0, 0] = [3, 3, 3, 4, 4]  # distances 3,3,3,4,4 -> mean 3.4
+    v = np.zeros((t, 1, 3))
+    v[:, 0, 1] = [1, 2, 3, 2, 1]  # mean speed 1.8
+    a = np.zeros((t, 1, 3))
+    a[:, 0, 2] = [0, 1, 0, 0, 0]  # jerk (da/dt): 2, -2, 0, 0 -> rms sqrt(8/4)
+    clear = np.array([[2.0], [0.9], [0.5], [1.0], [3.0]])
+    (e,) = episode_metrics(np.zeros((t, 1), bool), dt, p, goal, v, a, clear, 0.15)
+    assert e["tracking_error"] == pytest.approx(3.4)
+    assert e["mean_speed"] == pytest.approx(1.8)
+    assert e["jerk_rms"] == pytest.approx(np.sqrt(2.0))
+    assert e["min_clearance"] == pytest.approx(0.35)
+    assert e["duration"] == pytest.approx(2.5)
+
+
+def test_same_seed_same_result_bit_for_bit():
+    s = Setting(TaskSpec("hover", "park", objects=3, speed=5.0, duration=3.0), "oracle", trials=3, seed=11)
+    a, b = run(s), run(s)
+    for key in a.record:
+        assert np.array_equal(a.record[key], b.record[key]), key
+    assert a.episodes == b.episodes
+    c = run(Setting(s.spec, "oracle", trials=3, seed=12))
+    assert not np.array_equal(a.record["p"], c.record["p"])
+
+
+def test_benchmark_discriminates_no_avoid_from_oracle():
+    spec = TaskSpec("hover", "park", objects=3, speed=2.5, duration=25.0)
+    blind = run(Setting(spec, "no-avoid", trials=4, seed=0)).summary
+    oracle = run(Setting(spec, "oracle", trials=4, seed=0)).summary
+    assert blind["successes"] <= 1  # thrown spheres hit a drone that ignores them
+    assert oracle["successes"] >= 3 and oracle["ct"] < blind["ct"]
+
+
+def test_cli_bench_writes_results_and_replay_plots(tmp_path, capsys):
+    out = tmp_path / "x"
+    argv = ["bench", "--method", "no-avoid", "--task", "film", "--env", "park", "--objects", "2", "--speed", "6",
+            "--trials", "2", "--seed", "3", "--duration", "2", "--out", str(out), "--plot"]  # fmt: skip
+    assert main(argv) == 0
+    line, js = capsys.readouterr().out.strip().splitlines()[-2:]
+    assert line.startswith("no-avoid film park K=2") and "SR " in line and "CT " in line
+    doc = json.loads((out / "results.json").read_text())
+    assert json.loads(js)["sr"] == doc["summary"]["sr"]
+    assert doc["setting"]["task"] == "film" and doc["setting"]["objects"] == 2 and doc["setting"]["speed"] == 6.0
+    assert doc["seeds"]["seed"] == 3 and doc["seeds"]["world_seeds"] == [3, 4]
+    assert len(doc["episodes"]) == 2 and {"collision_time", "tracking_error", "min_clearance"} <= set(
+        doc["episodes"][0]
+    )
+    assert (out / "trajectories.png").stat().st_size > 0
+    assert main(["replay", str(out), "--episode", "1", "--out", str(tmp_path / "ep.gif"), "--max-frames", "3"]) == 0
+    assert (tmp_path / "ep.gif").stat().st_size > 0
+
+
+def test_cli_suite_writes_tables_beside_the_paper(tmp_path):
+    argv = ["bench", "--suite", "obstacle-size", "--methods", "no-avoid", "--trials", "1", "--duration", "0.4",
+            "--out", str(tmp_path)]  # fmt: skip
+    assert main(argv) == 0
+    text = (tmp_path / "tables.md").read_text()
+    assert "| 0.01 |" in text and "| 0.5 |" in text
+    assert len(json.loads((tmp_path / "suite.json").read_text())["runs"]) == 7
+
+
+def test_paper_table_layout_puts_our_cell_beside_the_papers():
+    runs = [{"method": "fly360", "depth_noise": 0.0, "summary": {"successes": 4, "trials": 10, "ct": 0.5},
+             "spec": {"task": "hover", "env": "park", "objects": 3, "speed": 2.5, "radius": 0.3}},
+            {"method": "oracle", "depth_noise": 0.0, "summary": {"successes": 9, "trials": 10, "ct": 0.01},
+             "spec": {"task": "hover", "env": "urban", "objects": 6, "speed": 5.0, "radius": 0.3}}]  # fmt: skip
+    table = task_table({"runs": runs}, "hover").splitlines()
+    paper = {(r["scene"], r["method"]) for r in read_paper("hover")}
+    assert len(table) == 2 + len(paper) + 2  # header, rule, the paper's rows, our extra method in each scene
+    fly = next(r for r in table if r.startswith("| park | panoramic | fly360 |"))
+    assert "| 4/10 (6/10) | 0.50 (0.13) |" in fly  # ours (paper), K=3 at 2.5 m/s
+    oracle = next(r for r in table if r.startswith("| urban |") and "oracle" in r)
+    assert oracle.rstrip(" |").endswith("9/10 | 0.01")
+    cnn = next(r for r in table if r.startswith("| park | forward | zhang2025-cnn |"))
+    assert "| - (0/10) | - (3.48) |" in cnn
+
+
+def test_cli_bad_input_gives_clear_errors(tmp_path, capsys):
+    common = ["--trials", "1", "--duration", "0.5", "--out", str(tmp_path / "o")]
+    assert main(["bench", "--method", "fly360", "--task", "hover", *common]) == 2
+    assert "needs --checkpoint" in capsys.readouterr().err
+    assert main(["bench", "--method", "fly360", "--checkpoint", str(tmp_path / "none"), *common]) == 2
+    assert "not found" in capsys.readouterr().err
+    assert main(["bench", "--method", "oracle", "--task", "orbit", *common]) == 2
+    assert "unknown task 'orbit'" in capsys.readouterr().err
+    assert main(["bench", "--method", "oracle", "--env", "mars", *common]) == 2
+    assert "unknown env 'mars'" in capsys.readouterr().err
+    box = Scene(name="solid", ceiling=Plane(2.0), boxes=[Box((0.0, 0.0, 1.0), (5.0, 5.0, 1.0))],
+                bounds=(-5.0, 5.0, -5.0, 5.0))  # fmt: skip
+    save_scene(box, tmp_path / "solid.json")
+    assert main(["bench", "--method", "oracle", "--scene", str(tmp_path / "solid.json"), *common]) == 2
+    assert "no room" in capsys.readouterr().err
+    assert main(["replay", str(tmp_path), "--out", str(tmp_path / "v.mp4")]) == 2
+    assert "not a benchmark run directory" in capsys.readouterr().err
+
+
+def test_depth_noise_has_the_papers_scale():
+    import torch
+
+    from fly360.bench.methods import DepthNoise
+
+    class Inner:
+        def perceive(self, situation):
+            d = torch.full((2, 1, 64, 128), 10.0)
+            d[1] = 4.0
+            return d
+
+        def act(self, situation, depth):
+            self.seen = depth
+            return None
+
+    inner = Inner()
+    DepthNoise(inner, 0.1, torch.Generator().manual_seed(0)).act(None)
+    noise = inner.seen - inner.perceive(None)
+    assert noise[0].std().item() == pytest.approx(1.0, rel=0.05)  # gamma * mean depth = 0.1 * 10
+    assert noise[1].std().item() == pytest.approx(0.4, rel=0.05)
+    assert abs(noise.mean().item()) < 0.02
+
+
+def test_cli_runs_a_policy_checkpoint(tmp_path, capsys):
+    from fly360.policies import build, save
+
+    save(build("fly360"), tmp_path / "fly360")
+    out = tmp_path / "run"
+    argv = ["bench", "--method", "fly360", "--checkpoint", str(tmp_path / "fly360"), "--task", "hover",
+            "--trials", "2", "--duration", "0.2", "--depth-noise", "0.05", "--out", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["setting"]["method"] == "fly360" and doc["setting"]["depth_noise"] == 0.05
+    assert doc["setting"]["steps"] == 3 and len(doc["episodes"]) == 2
+
+
+def test_suite_finds_checkpoints_and_refuses_unknown_methods(tmp_path):
+    from fly360.bench.suites import find_checkpoints, run_suite
+    from fly360.errors import Fly360Error
+    from fly360.policies import build, save
+
+    save(build("fly360"), tmp_path / "fly360-free-yaw")
+    (tmp_path / "notes").mkdir()
+    assert find_checkpoints(tmp_path) == {"fly360-free-yaw": str(tmp_path / "fly360-free-yaw")}
+    with pytest.raises(Fly360Error, match="no checkpoint"):
+        run_suite("paper", tmp_path / "out", checkpoints=tmp_path, methods=["cube6"])
+    with pytest.raises(Fly360Error, match="unknown suite"):
+        run_suite("tour", tmp_path / "out")
+    with pytest.raises(Fly360Error, match="not a directory"):
+        find_checkpoints(tmp_path / "missing")
+
+
+def test_robustness_table_puts_the_papers_fly360_beside_ours():
+    from fly360.bench.tables import robustness_table
+
+    spec = {"task": "hover", "env": "park", "objects": 6, "speed": 2.5, "radius": 0.3}
+    runs = [{"method": "fly360", "depth_noise": 0.1, "summary": {"successes": 3, "trials": 10, "ct": 0.7},
+             "spec": spec},
+            {"method": "oracle", "depth_noise": 0.0, "summary": {"successes": 9, "trials": 10, "ct": 0.01},
+             "spec": spec}]  # fmt: skip
+    lines = robustness_table({"runs": runs}).splitlines()
+    fly = next(r for r in lines if r.startswith("| fly360 | 0.1 |"))
+    assert "| 3/10 (2/10) | 0.70 (1.01) |" in fly  # hover park at gamma 0.1: ours (paper)
+    assert [r for r in lines if r.startswith("| oracle |")] == [
+        "| oracle | 0 | - | - | 9/10 | 0.01 | - | - |"
+    ]  # a depth-blind reference has rows only where it ran
+    assert sum(r.startswith("| paper: Fly360 |") for r in lines) == 4

@@ -1,0 +1,169 @@
+"""Task geometry: paths, launchers, the follower's target, the filming path, placement in user scenes."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from fly360.errors import Fly360Error
+from fly360.scene.io import save_scene
+from fly360.scene.primitives import Box, Cylinder, Plane, Scene, SceneBatch
+from fly360.tasks import NoRoom, TaskBatch, TaskSpec
+from fly360.tasks.launcher import Launcher, LaunchSettings
+from fly360.tasks.paths import PathBatch, catmull_rom_loop, circle
+from fly360.tasks.placement import FreeSpace
+
+
+def test_path_arc_length_positions_and_wrap():
+    square = np.array([[0, 0, 1], [2, 0, 1], [2, 2, 1], [0, 2, 1]], float)
+    paths = PathBatch.from_polylines([square, square[:2]], [True, False])
+    assert paths.length.tolist() == [8.0, 2.0]
+    pos, tan = paths.at(torch.tensor([3.0, 3.0]))
+    assert torch.allclose(pos[0], torch.tensor([2.0, 1.0, 1.0], dtype=torch.float64))  # 2 m along x, 1 m along y
+    assert torch.allclose(tan[0], torch.tensor([0.0, 1.0, 0.0], dtype=torch.float64))
+    assert torch.allclose(pos[1], torch.tensor([2.0, 0.0, 1.0], dtype=torch.float64))  # open path clamps at its end
+    pos_wrap, _ = paths.at(torch.tensor([8.0 + 5.0, 0.5]))
+    assert torch.allclose(pos_wrap[0], torch.tensor([1.0, 2.0, 1.0], dtype=torch.float64))  # closed loop wraps
+
+
+def test_catmull_rom_loop_passes_through_its_control_points():
+    control = np.array([[0, 0, 2], [4, 1, 2], [5, 5, 2], [-1, 4, 2]], float)
+    loop = catmull_rom_loop(control, samples_per_segment=10)
+    assert np.allclose(loop[::10], control)
+
+
+def _empty_batch(b: int) -> SceneBatch:
+    return SceneBatch.from_scenes([Scene(ground=None) for _ in range(b)])
+
+
+def test_launcher_throws_at_the_aim_point_with_the_set_speed():
+    g = torch.Generator().manual_seed(3)
+    s = LaunchSettings(count=4, radius=0.3, speed=5.0, distance=8.0, first=(0.0, 0.5))
+    launcher = Launcher(_empty_batch(2), s, g)
+    aim = torch.tensor([[1.0, 2.0, 3.0], [-4.0, 0.0, 2.0]])
+    scenes = launcher.update(launcher.scenes, torch.full((2,), 1.0), aim, None)
+    assert launcher.active.all()
+    c, v = launcher.centres(scenes), scenes.sphere_velocity[torch.arange(2)[:, None], launcher.slots]
+    assert torch.allclose(torch.linalg.norm(c - aim[:, None], dim=-1), torch.full((2, 4), 8.0), atol=1e-4)
+    assert torch.allclose(torch.linalg.norm(v, dim=-1), torch.full((2, 4), 5.0), atol=1e-4)
+    # After distance / speed seconds every sphere is exactly at the aim point.
+    arrived = launcher.centres(scenes.moved(8.0 / 5.0))
+    assert torch.allclose(arrived, aim[:, None].expand_as(arrived), atol=1e-4)
+
+
+def test_launcher_intercepts_a_moving_drone_and_relaunches():
+    g = torch.Generator().manual_seed(4)
+    s = LaunchSettings(count=2, radius=0.3, speed=4.0, distance=8.0, rest=(0.5, 0.5), first=(0.0, 0.1))
+    launcher = Launcher(_empty_batch(1), s, g)
+    p0, vel = torch.tensor([[0.0, 0.0, 2.0]]), torch.tensor([[1.0, 0.5, 0.0]])
+    scenes = launcher.update(launcher.scenes, torch.tensor([0.2]), p0, vel)
+    # The course passes through where the drone will be after distance / speed (first-order intercept).
+    aim = p0 + vel * (8.0 / 4.0)
+    start, v = launcher.centres(scenes)[0], scenes.sphere_velocity[0, launcher.slots[0]]
+    along = ((aim - start) * v).sum(-1, keepdim=True) / (v * v).sum(-1, keepdim=True)
+    assert (along > 0).all()
+    assert torch.allclose(start + along * v, aim.expand_as(start), atol=1e-4)
+    assert torch.allclose(torch.linalg.norm(v, dim=-1), torch.full((2,), 4.0), atol=1e-4)
+    # The flight ends after 2 * distance / speed; the sphere is parked and relaunched after its rest.
+    scenes = launcher.update(scenes, torch.tensor([0.2 + 4.01]), p0, vel)
+    assert not launcher.active.any() and (launcher.centres(scenes).abs() > 1e4).all()
+    launcher.update(scenes, torch.tensor([0.2 + 4.6]), p0, vel)
+    assert launcher.active.all() and launcher.launches.tolist() == [[2, 2]]
+
+
+def test_swept_hit_matches_dense_sampling():
+    g = torch.Generator().manual_seed(0)
+    s = LaunchSettings(count=1, radius=0.05, speed=6.0, first=(0.0, 0.0))
+    rng = np.random.default_rng(0)
+    agree = 0
+    for _ in range(200):
+        launcher = Launcher(_empty_batch(1), s, g)
+        launcher.active[:] = True
+        c1 = torch.tensor(rng.uniform(-0.6, 0.6, (1, 1, 3)), dtype=torch.float32)
+        w = torch.tensor(rng.normal(0, 6, (1, 1, 3)), dtype=torch.float32)
+        scenes = launcher.scenes
+        scenes = type(scenes)(**{**scenes.__dict__, "sphere_center": c1, "sphere_velocity": w})
+        p_prev, p = torch.tensor(rng.uniform(-0.3, 0.3, (1, 3)), dtype=torch.float32), torch.zeros(1, 3)
+        dt = torch.tensor([1 / 15])
+        got = bool(launcher.swept_hit(p_prev, p, scenes, dt, 0.15)[0])
+        u = torch.linspace(0, 1, 4001)[:, None]
+        drone = p_prev + u * (p - p_prev)
+        ball = (c1[0, 0] - w[0, 0] * dt) + u * w[0, 0] * dt
+        closest = torch.linalg.norm(drone - ball, dim=-1).min().item()
+        if abs(closest - 0.2) > 1e-3:
+            assert got == (closest < 0.2), (closest, got)
+            agree += 1
+    assert agree > 150
+
+
+def test_follow_target_moves_at_the_set_speed_on_a_free_path():
+    batch = TaskBatch(TaskSpec("follow", "forest", speed=3.0, duration=20.0), 2, 5)
+    t = torch.arange(0, 20.0, 0.01)
+    for i in range(2):
+        pts = torch.stack([batch.subject(torch.full((2,), float(x)))[i] for x in t[::10]]).double()
+        travelled = torch.linalg.norm(pts[1:] - pts[:-1], dim=-1).sum().item()
+        assert travelled == pytest.approx(3.0 * float(t[::10][-1]), rel=0.01)
+    space = FreeSpace(batch.worlds[0])
+    path = batch.layouts[0].path
+    assert space.segment_clear(path[:-1], path[1:], 0.79).all()
+    # The goal is 5 m of path behind the target.
+    for s in (0.0, 7.0):
+        goal = batch.path.at(torch.full((2,), 3.0 * s))[0]
+        target = batch.path.at(torch.full((2,), 3.0 * s + 5.0))[0]
+        assert (torch.linalg.norm(target - goal, dim=-1) <= 5.0 + 1e-6).all()
+        assert torch.allclose(batch.subject(torch.full((2,), s)).double(), target, atol=1e-5)
+
+
+def test_film_path_is_the_specified_orbit_and_yaw_faces_the_subject():
+    batch = TaskBatch(TaskSpec("film", "park", duration=10.0), 3, 0)
+    for i, lay in enumerate(batch.layouts):
+        assert lay.closed and lay.subject is not None
+        if lay.kind == "orbit":
+            r = np.linalg.norm(lay.path[:, :2] - lay.subject[:2], axis=1)
+            assert np.allclose(r, r[0]) and np.allclose(lay.path[:, 2], lay.path[0, 2])
+            expected = circle(
+                lay.subject, r[0], lay.path[0, 2], phase=math.atan2(*(lay.path[0, 1::-1] - lay.subject[1::-1]))
+            )
+            assert np.allclose(lay.path, expected, atol=1e-9)
+        # The goal advances along the loop at 1.5 m/s.
+        g0, g1 = batch.goal(torch.full((3,), 2.0))[i], batch.goal(torch.full((3,), 2.1))[i]
+        assert torch.linalg.norm(g1 - g0).item() == pytest.approx(0.15, rel=0.02)
+    p = torch.tensor([[0.0, 0.0, 2.0]] * 3)
+    yaw = batch.yaw_command(p, torch.zeros(3))
+    subj = torch.tensor(np.array([lay.subject for lay in batch.layouts]), dtype=torch.float32)
+    assert torch.allclose(yaw, torch.atan2(subj[:, 1], subj[:, 0]), atol=1e-6)
+    assert batch.state.yaw.shape == (3,)
+
+
+def test_hover_point_is_free_and_drone_starts_there():
+    batch = TaskBatch(TaskSpec("hover", "urban", duration=1.0), 3, 2)
+    for i, lay in enumerate(batch.layouts):
+        assert FreeSpace(batch.worlds[i]).distance(lay.path)[0] >= 1.0
+        assert np.linalg.norm(lay.subject - lay.start) == pytest.approx(5.0)
+    assert torch.allclose(batch.state.p, batch.goal(torch.zeros(3)))
+
+
+def test_user_scene_with_room_and_without(tmp_path):
+    ok = Scene(name="yard", cylinders=[Cylinder((2.0, 0.0, 1.5), 0.3, 1.5, "z")], bounds=(-8.0, 8.0, -8.0, 8.0))
+    save_scene(ok, tmp_path / "yard.json")
+    for task in ("hover", "follow", "film"):
+        batch = TaskBatch(TaskSpec(task, scene_file=str(tmp_path / "yard.json"), duration=2.0), 2, 0)
+        space = FreeSpace(batch.worlds[0])
+        assert (space.distance(batch.layouts[0].path) >= 0.79).all()
+    low = Scene(name="crawlspace", ceiling=Plane(1.2), boxes=[Box((0.0, 0.0, 0.5), (3.0, 3.0, 0.5))],
+                bounds=(-3.0, 3.0, -3.0, 3.0))  # fmt: skip
+    save_scene(low, tmp_path / "low.json")
+    with pytest.raises(NoRoom, match="crawlspace.*no room for a hover point"):
+        TaskBatch(TaskSpec("hover", scene_file=str(tmp_path / "low.json")), 1, 0)
+
+
+@pytest.mark.parametrize(
+    "spec, match",
+    [(TaskSpec("circle"), "unknown task"), (TaskSpec("hover", "moon"), "unknown env"),
+     (TaskSpec("hover", objects=-1), "objects"), (TaskSpec("film", speed=float("nan")), "speed"),
+     (TaskSpec("hover", scene_file="/nonexistent/x.json"), "not found")],
+)  # fmt: skip
+def test_bad_specs_are_refused(spec, match):
+    with pytest.raises(Fly360Error, match=match):
+        TaskBatch(spec, 1, 0)
