@@ -13,6 +13,9 @@ COMMAND_MODULES = (
     "fly360.scene.cli",
     "fly360.render.cli",
     "fly360.demo",
+    "fly360.policies.cli",
+    "fly360.train.cli",
+    "fly360.bench.cli",
 )
 
 

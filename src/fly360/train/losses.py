@@ -53,8 +53,13 @@ def rollout_loss(
     velocity_estimate: Tensor,
     dt: Tensor,
     weights: LossWeights = LossWeights(),
+    context: int = 0,
 ) -> dict[str, Tensor]:
     """Weighted loss terms of one rollout.
+
+    ``context``: the first ``context`` steps are history only (truncated back-propagation windows pass the
+    previous window's last steps, detached): they feed the moving average and the first jerk but are
+    excluded from every mean.
 
     velocity, target_velocity, acceleration, velocity_estimate: ``(T, B, 3)`` world (or any common) frame.
     clearance: ``(T, B)`` distance to the nearest obstacle minus the episode's safety margin (``d``).
@@ -62,18 +67,22 @@ def rollout_loss(
     dt: ``(T, B)`` or ``(T, 1)`` step durations, for the jerk.
     """
     w = weights
-    v_avg = causal_moving_average(velocity, w.moving_average_steps)
-    tracking = F.smooth_l1_loss(v_avg, target_velocity, reduction="none").sum(-1).mean()
-    v_to = approach_speed.detach().clamp_min(w.min_approach_speed)
-    avoid = (F.relu(1.0 - clearance).square() * v_to).mean()
-    collide = (F.softplus(-w.collide_sharpness * clearance) * v_to).mean()
-    acc = acceleration.square().sum(-1).mean()
-    if acceleration.shape[0] > 1:
-        jerk_vec = (acceleration[1:] - acceleration[:-1]) / dt[1:].unsqueeze(-1)
+    c = int(context)
+    if not 0 <= c < velocity.shape[0]:
+        raise ValueError(f"context must be in [0, {velocity.shape[0]}), got {context}")
+    v_avg = causal_moving_average(velocity, w.moving_average_steps)[c:]
+    tracking = F.smooth_l1_loss(v_avg, target_velocity[c:], reduction="none").sum(-1).mean()
+    v_to = approach_speed[c:].detach().clamp_min(w.min_approach_speed)
+    avoid = (F.relu(1.0 - clearance[c:]).square() * v_to).mean()
+    collide = (F.softplus(-w.collide_sharpness * clearance[c:]) * v_to).mean()
+    acc = acceleration[c:].square().sum(-1).mean()
+    first = max(c, 1)
+    if acceleration.shape[0] > first:
+        jerk_vec = (acceleration[first:] - acceleration[first - 1 : -1]) / dt[first:].unsqueeze(-1)
         jerk = jerk_vec.square().sum(-1).mean()
     else:
         jerk = acceleration.new_zeros(())
-    vpred = (velocity_estimate - velocity).square().sum(-1).mean()
+    vpred = (velocity_estimate[c:] - velocity[c:].detach()).square().sum(-1).mean()  # v is the target
     terms = {
         "tracking": w.tracking * tracking,
         "avoid": w.avoid * avoid,

@@ -1,0 +1,163 @@
+"""Training-iteration throughput and where the time goes, for the ``quick`` and ``paper`` presets on CPU.
+
+Prints iterations/s, drone-steps/s (episodes x control steps per second) and the share of an iteration
+spent in each part: episode sampling (world generation), rendering, the rest of the simulation + losses,
+the network's forward and backward passes, and the optimiser. The design target is simulation +
+rendering + losses under 15% of an iteration. Also measures the autograd memory a rollout keeps per
+drone-step (bytes saved for backward), with and without gradient checkpointing, and extrapolates it to
+the paper's batch of 64 x 600 steps.
+
+The paper preset is run with a smaller batch and shorter rollouts on CPU (``--paper-batch``,
+``--paper-steps``; per-drone-step figures do not depend much on either), and without gradient
+checkpointing for the timing (checkpointing re-runs the forward pass inside backward). Timings on a
+shared machine are noisy. Ends with one JSON line.
+
+    python bench/train_step.py [--iterations 3] [--paper-batch 8] [--paper-steps 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import fly360.train.trainer as trainer_mod
+from fly360.train.config import preset
+from fly360.train.episodes import sample_episodes, to_device
+from fly360.train.rollout import run_rollout
+from fly360.train.trainer import Trainer, build_policy, set_threads
+
+
+class Timers:
+    def __init__(self) -> None:
+        self.total: dict[str, float] = defaultdict(float)
+        self.in_backward = False
+
+    def wrap(self, name: str, fn, skip_in_backward: bool = False):
+        def timed(*args, **kwargs):
+            if skip_in_backward and self.in_backward:
+                return fn(*args, **kwargs)
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self.total[name] += time.perf_counter() - t0
+
+        return timed
+
+
+def measure(name: str, iterations: int, **changes) -> dict:
+    cfg = preset(name, "fly360", device="cpu", render_backend="cpu", val_every=0, iterations=1000,
+                 grad_checkpoint=False, threads=1, **changes)  # fmt: skip
+    with tempfile.TemporaryDirectory() as tmp:
+        tr = Trainer(cfg, Path(tmp) / "run")
+        timers = Timers()
+        tr.controller.perceive = timers.wrap("render", tr.controller.perceive)
+        tr.policy.forward = timers.wrap("network_forward", tr.policy.forward, skip_in_backward=True)
+        tr.optimizer.step = timers.wrap("optimizer", tr.optimizer.step)
+        trainer_mod.sample_episodes = timers.wrap("episodes", sample_episodes)
+        original_backward = torch.Tensor.backward
+
+        def backward(self, *a, **k):
+            timers.in_backward = True
+            t0 = time.perf_counter()
+            try:
+                return original_backward(self, *a, **k)
+            finally:
+                timers.total["network_backward"] += time.perf_counter() - t0
+                timers.in_backward = False
+
+        torch.Tensor.backward = backward
+        try:
+            tr.train_iteration()  # warm-up (numba, allocator)
+            timers.total.clear()
+            t0 = time.perf_counter()
+            for _ in range(iterations):
+                tr.train_iteration()
+            wall = time.perf_counter() - t0
+        finally:
+            torch.Tensor.backward = original_backward
+            trainer_mod.sample_episodes = sample_episodes
+    parts = dict(timers.total)
+    parts["sim_and_losses"] = wall - sum(parts.values())
+    shares = {k: round(v / wall, 4) for k, v in sorted(parts.items())}
+    overhead = shares["episodes"] + shares["render"] + shares["sim_and_losses"]
+    return {
+        "preset": name, "batch": cfg.batch_size, "rollout_steps": cfg.rollout_steps,
+        "policy": cfg.policy_overrides or "paper (64x128, hidden 256)", "iterations": iterations,
+        "iterations_per_s": round(iterations / wall, 4),
+        "drone_steps_per_s": round(iterations * cfg.batch_size * cfg.rollout_steps / wall, 1),
+        "shares": shares, "sim_render_loss_share": round(overhead, 4),
+    }  # fmt: skip
+
+
+def saved_bytes_per_drone_step(checkpoint: bool, steps: int = 6, batch: int = 2) -> float:
+    """Bytes autograd keeps for backward per (episode x step) of the paper network's rollout."""
+    cfg = preset("paper", "fly360", device="cpu", render_backend="cpu", batch_size=batch, rollout_steps=steps)
+    torch.manual_seed(0)
+    policy = build_policy(cfg)
+    from fly360.control import PolicyController, RenderSettings
+    from fly360.sim import SimConfig
+
+    ctl = PolicyController(policy, RenderSettings())
+    ctl.checkpoint = checkpoint
+    ep = to_device(sample_episodes(cfg, np.random.default_rng(0), list(range(batch)), max_steps=steps), "cpu")
+    seen: dict[int, int] = {}
+
+    def pack(t: torch.Tensor):
+        key = t.untyped_storage().data_ptr()
+        seen[key] = max(seen.get(key, 0), t.untyped_storage().nbytes())
+        return t
+
+    total = 0.0
+
+    def backward(loss: torch.Tensor) -> None:
+        nonlocal total
+        total = float(sum(seen.values()))
+
+    with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
+        run_rollout(ctl, ep, SimConfig(), steps, generator=torch.Generator().manual_seed(0), backward=backward)
+    if checkpoint:  # the checkpoint keeps each step's inputs itself (not seen by the hooks)
+        c, h, w = policy.spec.depth_shape
+        total += steps * batch * 4 * (c * h * w + 10 + policy.hidden)
+    return total / (steps * batch)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--iterations", type=int, default=3)
+    ap.add_argument("--paper-batch", type=int, default=8)
+    ap.add_argument("--paper-steps", type=int, default=20)
+    args = ap.parse_args()
+    set_threads(1)
+    results = [measure("quick", args.iterations)]
+    results.append(measure("paper", max(1, args.iterations - 1), batch_size=args.paper_batch,
+                           rollout_steps=args.paper_steps))  # fmt: skip
+    for r in results:
+        print(f"{r['preset']:6s} B={r['batch']:3d} T={r['rollout_steps']:4d}: {r['iterations_per_s']:.3f} it/s, "
+              f"{r['drone_steps_per_s']:.0f} drone-steps/s, sim+render+losses {100 * r['sim_render_loss_share']:.1f}%"
+              f"  {r['shares']}")  # fmt: skip
+    full = saved_bytes_per_drone_step(False)
+    ckpt = saved_bytes_per_drone_step(True)
+    drone_steps = 64 * 600
+    memory = {
+        "saved_bytes_per_drone_step_full": round(full),
+        "saved_bytes_per_drone_step_checkpointed": round(ckpt),
+        "paper_64x600_full_gib": round(full * drone_steps / 2**30, 2),
+        "paper_64x600_checkpointed_gib": round(ckpt * drone_steps / 2**30, 2),
+    }
+    print(
+        f"autograd memory per drone-step: {full / 1e6:.2f} MB full, {ckpt / 1e6:.3f} MB checkpointed -> paper "
+        f"batch 64 x 600 steps: {memory['paper_64x600_full_gib']} GiB / {memory['paper_64x600_checkpointed_gib']} GiB"
+    )
+    print(json.dumps({"bench": "train_step", "results": results, "memory": memory}))
+
+
+if __name__ == "__main__":
+    main()

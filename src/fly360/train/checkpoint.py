@@ -1,0 +1,92 @@
+"""Trainer checkpoints: the policy (``fly360.policies.save``) plus optimiser and RNG state, never pickle.
+
+Layout of ``RUN/checkpoint/``: ``policy/`` (model.safetensors + config.json), ``trainer.safetensors``
+(AdamW moments and step counts as ``opt.<param index>.<key>``, torch RNG states as ``rng.*``) and
+``trainer.json`` (iteration, optimiser hyper-parameters, elapsed time). A checkpoint is written to
+``checkpoint.tmp`` and renamed over the previous one, so a run killed while saving keeps the last good one.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors.torch import load_file, save_file
+
+from fly360.errors import Fly360Error
+from fly360.policies import Policy, save
+
+CHECKPOINT_DIR = "checkpoint"
+STATE_TENSORS, STATE_JSON = "trainer.safetensors", "trainer.json"
+
+
+def save_checkpoint(run_dir: Path, policy: Policy, optimizer: torch.optim.Optimizer, info: dict[str, Any]) -> Path:
+    """Write the checkpoint of ``run_dir`` atomically; ``info`` (JSON) must hold at least ``iteration``."""
+    final, tmp = run_dir / CHECKPOINT_DIR, run_dir / f"{CHECKPOINT_DIR}.tmp"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    save(policy, tmp / "policy", iteration=int(info["iteration"]))
+    sd = optimizer.state_dict()
+    tensors: dict[str, torch.Tensor] = {}
+    for idx, st in sd["state"].items():
+        for key, value in st.items():
+            tensors[f"opt.{idx}.{key}"] = torch.as_tensor(value).detach().cpu().contiguous()
+    tensors["rng.torch_cpu"] = torch.get_rng_state()
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        tensors["rng.torch_cuda"] = torch.cuda.get_rng_state()
+    save_file(tensors, str(tmp / STATE_TENSORS))
+    meta = {"format": "fly360-trainer", "format_version": 1, "param_groups": sd["param_groups"], **info}
+    (tmp / STATE_JSON).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+    if final.exists():
+        old = run_dir / f"{CHECKPOINT_DIR}.old"
+        if old.exists():
+            shutil.rmtree(old)
+        final.rename(old)
+        tmp.rename(final)
+        shutil.rmtree(old)
+    else:
+        tmp.rename(final)
+    return final
+
+
+def has_checkpoint(run_dir: Path) -> bool:
+    return (run_dir / CHECKPOINT_DIR / STATE_JSON).is_file()
+
+
+def load_checkpoint(run_dir: Path, policy: Policy, optimizer: torch.optim.Optimizer) -> dict[str, Any]:
+    """Restore ``policy`` and ``optimizer`` in place from ``run_dir``'s checkpoint; returns its ``info``."""
+    from fly360.policies import load, read_config
+
+    ck = run_dir / CHECKPOINT_DIR
+    if not has_checkpoint(run_dir):
+        raise Fly360Error(f"{run_dir}: no checkpoint to resume from (start it without --resume)")
+    try:
+        meta = json.loads((ck / STATE_JSON).read_text())
+    except json.JSONDecodeError as exc:
+        raise Fly360Error(f"{ck / STATE_JSON}: invalid JSON ({exc})") from None
+    saved = read_config(ck / "policy")
+    if saved["method"] != policy.name or saved["overrides"] != policy.overrides:
+        raise Fly360Error(
+            f"{ck}: the checkpoint holds {saved['method']!r} with {saved['overrides']}, this run builds "
+            f"{policy.name!r} with {policy.overrides}: use the run's own --method/--preset or a new --out"
+        )
+    trained = load(ck / "policy")
+    policy.load_state_dict(trained.state_dict())
+    tensors = load_file(str(ck / STATE_TENSORS))
+    state: dict[int, dict[str, torch.Tensor]] = {}
+    for name, value in tensors.items():
+        if name.startswith("opt."):
+            _, idx, key = name.split(".", 2)
+            state.setdefault(int(idx), {})[key] = value
+    try:
+        optimizer.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
+    except (ValueError, KeyError) as exc:
+        raise Fly360Error(f"{ck}: optimiser state does not fit this network ({exc}): use a new --out") from None
+    torch.set_rng_state(tensors["rng.torch_cpu"])
+    if "rng.torch_cuda" in tensors and torch.cuda.is_available():
+        torch.cuda.set_rng_state(tensors["rng.torch_cuda"])
+    return meta

@@ -1,0 +1,104 @@
+"""``fly360 train`` and ``fly360 plot``: the trainer as a command-line tool (torchrun-aware)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+from fly360.errors import Fly360Error
+from fly360.train.config import DEVICES, PRESETS, YAW_STRATEGIES, TrainConfig, field_names, preset
+
+EXPLICIT = ("method", "yaw", "seed", "device", "iterations")  # flags that map straight onto TrainConfig fields
+
+
+def parse_set(items: list[str]) -> dict[str, Any]:
+    """``key=value`` pairs; values are read as JSON when they parse (numbers, lists, objects), else strings."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise Fly360Error(f"--set expects key=value, got {item!r}")
+        if key not in field_names():
+            raise Fly360Error(f"--set: unknown training option {key!r}; options: {', '.join(field_names())}")
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        out[key] = tuple(value) if isinstance(value, list) else value
+    return out
+
+
+def config_from_args(args: argparse.Namespace) -> TrainConfig:
+    """The run's config: the preset plus the flags; on ``--resume`` the run's saved config plus the flags."""
+    changes = {k: getattr(args, k) for k in EXPLICIT if getattr(args, k) is not None}
+    changes.update(parse_set(args.set or []))
+    saved_path = Path(args.out) / "config.json"
+    if args.resume and saved_path.is_file() and args.preset is None:
+        return TrainConfig.from_dict(json.loads(saved_path.read_text())).replace(**changes)
+    method = changes.pop("method", "fly360")
+    return preset(args.preset or "quick", method, **changes)
+
+
+def _init_distributed(device: str) -> bool:
+    """Join the ``torchrun`` process group when launched with several ranks."""
+    if int(os.environ.get("WORLD_SIZE", "1")) <= 1:
+        return False
+    import torch
+    import torch.distributed as dist
+
+    backend = "nccl" if device == "cuda" else "gloo"
+    if device == "cuda":
+        torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
+    dist.init_process_group(backend)
+    return True
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from fly360.train.trainer import Trainer
+
+    cfg = config_from_args(args)
+    distributed = _init_distributed(cfg.device)
+    try:
+        trainer = Trainer(cfg, args.out, resume=args.resume)
+        trainer.run(until=args.stop_at, progress=not args.no_progress)
+        if trainer.rank == 0:
+            val = trainer.last_val
+            msg = f"iteration {trainer.iteration}/{cfg.iterations} in {trainer.elapsed / 60:.1f} min"
+            if val:
+                msg += f"; validation success {val['val_success']:.2f} (hover {val['val_success_hover']:.2f})"
+            print(f"{msg}; run in {args.out} (checkpoint/, log.csv, loss.png)")
+    finally:
+        if distributed:
+            import torch.distributed as dist
+
+            dist.destroy_process_group()
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from fly360.train.runlog import plot_run
+
+    print(plot_run(args.run))
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train", help="train a policy through the differentiable simulator")
+    p.add_argument("--method", default=None, help="policy registry name (default fly360)")
+    p.add_argument("--preset", choices=PRESETS, default=None, help="paper (GPU), quick (2 CPU cores), tiny (tests)")
+    p.add_argument("--yaw", choices=YAW_STRATEGIES, default=None, help="yaw strategy (default fixed-random)")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--out", type=Path, required=True, help="run directory")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    p.add_argument("--device", choices=DEVICES, default=None)
+    p.add_argument("--iterations", type=int, default=None, help="total gradient steps (sets the schedule)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="any TrainConfig field, e.g. batch_size=8")
+    p.add_argument("--stop-at", type=int, default=None, help="stop (with a checkpoint) after this iteration")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_train)
+    q = sub.add_parser("plot", help="write loss.png (learning curves) for a training run directory")
+    q.add_argument("run", type=Path)
+    q.set_defaults(func=cmd_plot)

@@ -1,0 +1,203 @@
+"""Every hyper-parameter of a training run in one frozen dataclass, and the three presets.
+
+``paper`` is the paper's setting (appendix "Training Details", ``spec/paper-tables/training.csv``) for a GPU;
+``quick`` shrinks it to fit two CPU cores in 45 minutes; ``tiny`` runs in seconds (tests). Every change of
+``quick`` against ``paper`` is listed in ``docs/training.md``. A config is plain data: it is written to the
+run directory as JSON and compared field by field when a run is resumed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any
+
+from fly360.errors import Fly360Error
+from fly360.policies import REGISTRY
+from fly360.train.losses import LossWeights
+
+YAW_STRATEGIES = ("fixed-random", "free")
+DEVICES = ("cpu", "cuda")
+PRESETS = ("paper", "quick", "tiny")
+Range = tuple[float, float]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run. Ranges ``(lo, hi)`` are sampled uniformly per episode."""
+
+    # --- what is trained ---
+    method: str = "fly360"
+    policy_overrides: dict[str, Any] = field(default_factory=dict)  # fly360.policies.build keyword arguments
+    rig: str | None = None  # if given, must equal the rig the method declares (a guard for scripted sweeps)
+    yaw: str = "fixed-random"  # "fixed-random": psi ~ U[-pi, pi) held; "free": heading turns toward the goal
+    seed: int = 0
+    preset: str = "custom"
+    # --- optimisation (paper) ---
+    iterations: int = 7500  # gradient steps (the paper: 5-10k)
+    batch_size: int = 64  # episodes per iteration and rank
+    rollout_steps: int = 600
+    lr: float = 1e-3
+    lr_final_ratio: float = 0.01  # cosine schedule ends at lr * ratio
+    weight_decay: float = 0.01  # AdamW default
+    grad_clip: float = 1.0  # max global gradient norm (not in the paper; differentiable-physics gradients spike)
+    loss: LossWeights = field(default_factory=LossWeights)
+    # --- memory ---
+    tbptt_window: int = 0  # >0: back-propagate in windows of this many steps (state detached between them)
+    grad_checkpoint: bool = False  # recompute each step's network activations in the backward pass
+    # --- simulation and rendering ---
+    device: str = "cpu"
+    threads: int = 0  # torch and numba threads (0: their defaults); 1 per process on a small shared CPU
+    render_backend: str = "cpu"  # fly360.render backend ("torch" on a GPU)
+    max_range: float = 30.0
+    depth_noise: float = 0.02  # N(0, .) on the encoded depth
+    randomize_dynamics: bool = True  # dt jitter, drag, wind, thrust rate/error, OU disturbance (design 4)
+    # --- episodes ---
+    world_density: Range = (0.5, 1.0)  # generate("train", seed, density)
+    episode_mix: tuple[float, float, float] = (0.5, 0.25, 0.25)  # hover, goal flight, moving goal
+    margin: Range = (0.1, 0.3)  # per-episode safety margin r (m), observed by the policy
+    max_speed: Range = (1.0, 3.0)  # per-episode clip of the target velocity (m/s)
+    goal_distance: Range = (6.0, 20.0)  # goal flights: goal this far from the start (m)
+    goal_speed: Range = (0.5, 2.0)  # moving goals (m/s)
+    launch_count: tuple[int, int] = (1, 4)  # spheres thrown at the drone per episode (again and again)
+    launch_speed: Range = (1.5, 6.0)  # m/s
+    launch_radius: Range = (0.2, 0.5)  # m
+    launch_distance: Range = (3.0, 6.0)  # start distance from the drone (m)
+    launch_pause: Range = (0.0, 1.5)  # s between a sphere's pass and its next throw
+    # --- validation (fixed seeds, no gradient) ---
+    val_every: int = 100  # iterations (0: never)
+    val_batch: int = 32  # hover with thrown spheres, and goal flights (with the same spheres)
+    val_goal_share: float = 0.5  # share of goal flights in the validation batch
+    val_steps: int = 450
+    val_launch_count: int = 3  # the benchmark's easiest hover setting: 3 spheres of 0.3 m at 2.5 m/s
+    val_launch_speed: float = 2.5
+    val_launch_radius: float = 0.3
+    drone_radius: float = 0.15  # collision radius for the success rate
+    # --- bookkeeping ---
+    checkpoint_minutes: float = 5.0
+    tensorboard: bool = False
+
+    def __post_init__(self) -> None:
+        _validate(self)
+
+    def replace(self, **changes: Any) -> TrainConfig:
+        """A copy with some fields changed (validated again)."""
+        unknown = sorted(set(changes) - {f.name for f in fields(self)})
+        if unknown:
+            raise Fly360Error(f"unknown training option(s) {', '.join(unknown)}; options: {', '.join(field_names())}")
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+    @staticmethod
+    def from_dict(data: dict[str, Any]) -> TrainConfig:
+        data = dict(data)
+        names = set(field_names())
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise Fly360Error(f"training config has unknown field(s) {', '.join(unknown)}")
+        if isinstance(data.get("loss"), dict):
+            data["loss"] = LossWeights(**data["loss"])
+        for f in fields(TrainConfig):  # JSON turns tuples into lists
+            if isinstance(data.get(f.name), list):
+                data[f.name] = tuple(data[f.name])
+        return TrainConfig(**data)
+
+    @property
+    def yaw_mode(self) -> str:
+        """The simulator's yaw mode for this strategy."""
+        return "fixed" if self.yaw == "fixed-random" else "track"
+
+
+def field_names() -> list[str]:
+    return [f.name for f in fields(TrainConfig)]
+
+
+def _validate(c: TrainConfig) -> None:
+    if c.method not in REGISTRY:
+        raise Fly360Error(f"unknown method {c.method!r}: use --method with one of {', '.join(REGISTRY)}")
+    if c.yaw not in YAW_STRATEGIES:
+        raise Fly360Error(f"unknown yaw strategy {c.yaw!r}: use --yaw with one of {', '.join(YAW_STRATEGIES)}")
+    if c.device not in DEVICES:
+        raise Fly360Error(f"unknown device {c.device!r}: use --device with one of {', '.join(DEVICES)}")
+    for name in ("iterations", "batch_size", "rollout_steps", "val_batch", "val_steps"):
+        value = getattr(c, name)
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise Fly360Error(f"training option {name} must be a positive integer, got {value!r}")
+    for name in ("tbptt_window", "val_every", "threads", "val_launch_count", "seed"):
+        value = getattr(c, name)
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise Fly360Error(f"training option {name} must be a non-negative integer, got {value!r}")
+    for name in ("lr", "max_range", "val_launch_speed", "val_launch_radius", "drone_radius", "checkpoint_minutes"):
+        value = getattr(c, name)
+        if not isinstance(value, int | float) or not math.isfinite(value) or value <= 0:
+            raise Fly360Error(f"training option {name} must be a positive number, got {value!r}")
+    if not 0.0 <= c.val_goal_share <= 1.0:
+        raise Fly360Error(f"training option val_goal_share must be in [0, 1], got {c.val_goal_share!r}")
+    for name in ("lr_final_ratio", "weight_decay", "grad_clip", "depth_noise"):
+        value = getattr(c, name)
+        if not isinstance(value, int | float) or not math.isfinite(value) or value < 0:
+            raise Fly360Error(f"training option {name} must be a non-negative number, got {value!r}")
+    for f in fields(c):
+        value = getattr(c, f.name)
+        if f.name in ("episode_mix",) or not (isinstance(value, tuple) and len(value) == 2):
+            continue
+        lo, hi = value
+        if not (isinstance(lo, int | float) and isinstance(hi, int | float) and 0 <= lo <= hi):
+            raise Fly360Error(
+                f"training option {f.name} must be a range (low, high) with 0 <= low <= high, got {value}"
+            )
+    if c.launch_speed[0] <= 0 or c.launch_radius[0] <= 0 or c.launch_distance[0] <= 0:
+        raise Fly360Error("training options launch_speed, launch_radius and launch_distance must be positive ranges")
+    if c.world_density[0] <= 0:
+        raise Fly360Error(f"training option world_density must be a positive range, got {c.world_density}")
+    mix = c.episode_mix
+    if len(mix) != 3 or min(mix) < 0 or sum(mix) <= 0:
+        raise Fly360Error(f"episode_mix must be three non-negative shares (hover, goal, moving goal), got {mix}")
+    if c.render_backend not in ("cpu", "torch"):
+        raise Fly360Error(f"render_backend must be 'cpu' or 'torch', got {c.render_backend!r}")
+
+
+# Per-method network sizes of the CPU presets: (quick, tiny). The paper preset uses every factory's defaults.
+_SMALL_NETS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
+    "fly360": ({"height": 32, "width": 64, "pool": 2, "hidden": 128}, {"height": 16, "width": 32, "hidden": 32}),
+    "fly360-planar": ({"height": 32, "width": 64, "pool": 2, "hidden": 128}, {"height": 16, "width": 32, "hidden": 32}),
+    "zhang2025-cnn": ({"hidden": 128}, {"height": 24, "width": 32, "pool": 2, "hidden": 32}),
+    "vit-lstm": ({}, {}),
+    "vit-fc": ({}, {}),
+    "cube6": ({"size": 32, "hidden": 128}, {"size": 16, "hidden": 32}),
+    "fisheye4": ({"size": 32, "hidden": 128}, {"size": 16, "hidden": 32}),
+}
+
+
+def preset(name: str, method: str = "fly360", **changes: Any) -> TrainConfig:
+    """The named preset for ``method``, with ``changes`` applied (any :class:`TrainConfig` field)."""
+    if name not in PRESETS:
+        raise Fly360Error(f"unknown preset {name!r}: use --preset with one of {', '.join(PRESETS)}")
+    if method not in REGISTRY:
+        raise Fly360Error(f"unknown method {method!r}: use --method with one of {', '.join(REGISTRY)}")
+    quick_net, tiny_net = _SMALL_NETS.get(method, ({}, {}))
+    base: dict[str, Any] = {"method": method, "preset": name}
+    if name == "paper":
+        base.update(device="cuda", render_backend="torch", grad_checkpoint=True, val_every=100)
+    elif name == "quick":
+        base.update(
+            policy_overrides=quick_net, iterations=550, batch_size=16, rollout_steps=128, val_every=50,
+            val_batch=16, val_steps=225, checkpoint_minutes=3.0, threads=1,
+        )  # fmt: skip
+    else:
+        base.update(
+            policy_overrides=tiny_net, iterations=3, batch_size=2, rollout_steps=12, val_every=2, val_batch=2,
+            val_steps=10, world_density=(0.3, 0.3), checkpoint_minutes=60.0, threads=1,
+        )  # fmt: skip
+    base.update(changes)
+    try:
+        return TrainConfig(**base)
+    except TypeError as exc:
+        raise Fly360Error(f"bad training option: {exc}; options: {', '.join(field_names())}") from None

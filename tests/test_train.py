@@ -1,0 +1,280 @@
+"""Trainer: config and presets, episodes, rollout/loss plumbing, CLI end to end, resume, two-rank DDP."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file, save_file
+
+from fly360.cli import main
+from fly360.control import PolicyController, RenderSettings
+from fly360.errors import Fly360Error
+from fly360.policies import REGISTRY, load
+from fly360.sim import SimConfig, clearance
+from fly360.train.config import PRESETS, TrainConfig, preset
+from fly360.train.episodes import GOAL, HOVER, MOVING, sample_episodes
+from fly360.train.losses import LossWeights, causal_moving_average, rollout_loss
+from fly360.train.rollout import batched_clearance, run_rollout
+from fly360.train.trainer import Trainer, build_policy, lr_at, set_threads
+
+set_threads(1)
+
+
+def tiny(**changes) -> TrainConfig:
+    return preset("tiny", "fly360", **changes)
+
+
+# ----- config -----
+@pytest.mark.parametrize("name", PRESETS)
+def test_every_preset_builds_every_method(name: str) -> None:
+    for method in REGISTRY:
+        cfg = preset(name, method)
+        assert cfg.method == method and cfg.preset == name
+        assert TrainConfig.from_dict(cfg.to_dict()) == cfg  # JSON round trip
+
+
+def test_paper_preset_is_the_papers() -> None:
+    cfg = preset("paper")
+    assert (cfg.rollout_steps, cfg.lr, cfg.lr_final_ratio, cfg.margin) == (600, 1e-3, 0.01, (0.1, 0.3))
+    assert 5000 <= cfg.iterations <= 10000 and cfg.policy_overrides == {}
+    assert build_policy(cfg).spec.depth_shape == (1, 64, 128)
+    assert cfg.loss == LossWeights()
+
+
+def test_bad_config_is_refused_with_a_hint() -> None:
+    with pytest.raises(Fly360Error, match="--method"):
+        preset("quick", "no-such-net")
+    with pytest.raises(Fly360Error, match="--preset"):
+        preset("huge")
+    with pytest.raises(Fly360Error, match="--yaw"):
+        tiny(yaw="sideways")
+    with pytest.raises(Fly360Error, match="batch_size"):
+        tiny(batch_size=0)
+    with pytest.raises(Fly360Error, match="margin"):
+        tiny(margin=(0.3, 0.1))
+    with pytest.raises(Fly360Error, match="options"):
+        tiny(no_such_option=1)
+    with pytest.raises(Fly360Error, match="renders the 'erp' rig"):
+        build_policy(tiny(rig="cube"))
+
+
+def test_cosine_schedule() -> None:
+    cfg = tiny(iterations=101, lr=1e-3, lr_final_ratio=0.01)
+    lrs = [lr_at(cfg, i) for i in range(101)]
+    assert lrs[0] == pytest.approx(1e-3) and lrs[-1] == pytest.approx(1e-5)
+    assert lrs[50] == pytest.approx(0.5 * (1e-3 + 1e-5))
+    assert all(a >= b for a, b in zip(lrs, lrs[1:], strict=False))
+
+
+# ----- losses with context (truncated BPTT) -----
+def test_loss_context_matches_brute_force() -> None:
+    g = torch.Generator().manual_seed(0)
+    t, b, c = 40, 3, 7
+    v, tgt, acc, vh = (torch.randn(t, b, 3, generator=g) for _ in range(4))
+    d, vto, dt = torch.rand(t, b, generator=g) * 2 - 0.5, torch.rand(t, b, generator=g) * 3, torch.full((t, b), 0.07)
+    w = LossWeights()
+    terms = rollout_loss(velocity=v, target_velocity=tgt, clearance=d, approach_speed=vto, acceleration=acc,
+                         velocity_estimate=vh, dt=dt, context=c)  # fmt: skip
+    avg = torch.stack([v[max(0, k - 29) : k + 1].mean(0) for k in range(t)])  # brute-force moving average
+    err = (avg - tgt)[c:]
+    trk = torch.where(err.abs() < 1, 0.5 * err**2, err.abs() - 0.5).sum(-1).mean()
+    jerk = torch.stack([((acc[k] - acc[k - 1]) / dt[k, :, None]).square().sum(-1) for k in range(c, t)]).mean()
+    vto_c = vto[c:].clamp_min(1.0)
+    assert float(terms["tracking"]) == pytest.approx(float(trk), rel=1e-5)
+    assert float(terms["jerk"]) == pytest.approx(w.jerk * float(jerk), rel=1e-5)
+    assert float(terms["avoid"]) == pytest.approx(
+        w.avoid * float((torch.relu(1 - d[c:]) ** 2 * vto_c).mean()), rel=1e-5
+    )
+    vpred = float((vh - v)[c:].square().sum(-1).mean())
+    assert float(terms["velocity_prediction"]) == pytest.approx(w.velocity_prediction * vpred, rel=1e-5)
+    assert torch.allclose(causal_moving_average(v, 30), avg, atol=1e-5)
+
+
+# ----- episodes -----
+def test_episodes_kinds_goals_and_thrown_spheres() -> None:
+    cfg = tiny(launch_count=(2, 2), launch_speed=(3.0, 3.0))
+    seeds = [11, 12, 13]
+    ep = sample_episodes(cfg, np.random.default_rng(0), seeds, kinds=[HOVER, GOAL, MOVING], max_steps=30)
+    again = sample_episodes(cfg, np.random.default_rng(0), seeds, kinds=[HOVER, GOAL, MOVING], max_steps=30)
+    assert torch.equal(ep.start, again.start) and torch.equal(ep.launcher.directions, again.launcher.directions)
+    assert torch.equal(ep.goal[0], ep.start[0]) and not bool(ep.goal_velocity[:2].any())
+    dist = float(torch.linalg.norm(ep.goal[1, :2] - ep.start[1, :2]))
+    assert cfg.goal_distance[0] - 1e-4 <= dist <= cfg.goal_distance[1] + 1e-4
+    assert cfg.goal_speed[0] - 1e-4 <= float(torch.linalg.norm(ep.goal_velocity[2])) <= cfg.goal_speed[1] + 1e-4
+    assert ((ep.margin >= 0.1) & (ep.margin <= 0.3)).all() and ((ep.yaw >= -math.pi) & (ep.yaw < math.pi)).all()
+    # all thrown spheres wait far away until their first throw, then fly straight at the drone
+    centres = ep.scenes.sphere_center.gather(1, ep.launcher.slots[..., None].expand(-1, -1, 3))
+    assert (centres.abs() > 1000).all()
+    from fly360.sim import reset
+
+    state = reset(ep.start, SimConfig(randomize=False))
+    state = dataclasses.replace(state, t=torch.full((3,), 10.0))
+    scenes, launcher = ep.launcher.update(ep.scenes, state)
+    c = scenes.sphere_center.gather(1, ep.launcher.slots[..., None].expand(-1, -1, 3))
+    v = scenes.sphere_velocity.gather(1, ep.launcher.slots[..., None].expand(-1, -1, 3))
+    to_drone = ep.start[:, None] - c
+    rng_dist = torch.linalg.norm(to_drone, dim=-1)
+    assert ((rng_dist >= cfg.launch_distance[0] - 1e-4) & (rng_dist <= cfg.launch_distance[1] + 1e-4)).all()
+    cos = (to_drone * v).sum(-1) / (rng_dist * torch.linalg.norm(v, dim=-1))
+    assert torch.allclose(cos, torch.ones_like(cos), atol=1e-5)
+    assert torch.allclose(torch.linalg.norm(v, dim=-1), torch.full_like(cos, 3.0), atol=1e-4)
+    assert (launcher.throws == 1).all() and (launcher.next_launch > 10.0).all()
+
+
+def test_batched_clearance_equals_per_step_calls() -> None:
+    cfg = tiny()
+    ep = sample_episodes(cfg, np.random.default_rng(1), [3, 4], kinds=[HOVER, HOVER], max_steps=10)
+    g = torch.Generator().manual_seed(0)
+    t = 6
+    p = ep.start[None] + torch.cumsum(torch.randn(t + 1, 2, 3, generator=g) * 0.2, 0)
+    dt = torch.full((t, 2), 1 / 15)
+    scenes, list_scenes = ep.scenes, []
+    for k in range(t):
+        scenes = scenes.moved(dt[k])
+        list_scenes.append(scenes)
+    v = torch.randn(t, 2, 3, generator=g)
+    d, approach = batched_clearance(p[:-1], p[1:], list_scenes, dt, v)
+    for k in range(t):
+        ref = clearance(p[k], p[k + 1], list_scenes[k], dt=dt[k])
+        assert torch.allclose(d[k], ref.distance, atol=1e-5)
+        assert torch.allclose(approach[k], ref.approach_speed(v[k]), atol=1e-5)
+
+
+# ----- rollout plumbing -----
+def _rollout(cfg: TrainConfig, **kw):
+    torch.manual_seed(0)
+    policy = build_policy(cfg)
+    ctl = PolicyController(policy, RenderSettings(depth_noise=0.0))
+    ep = sample_episodes(cfg, np.random.default_rng(5), [21, 22], kinds=[HOVER, GOAL], max_steps=cfg.rollout_steps)
+    res = run_rollout(ctl, ep, SimConfig(), cfg.rollout_steps, generator=torch.Generator().manual_seed(3), **kw)
+    return res, [p.grad.clone() for p in policy.parameters()]
+
+
+def test_truncated_windows_keep_the_loss_value_and_checkpointing_keeps_gradients() -> None:
+    cfg = tiny(rollout_steps=14)
+    full, g_full = _rollout(cfg)
+    windows, g_win = _rollout(cfg, tbptt_window=5)
+    for k, v in full.terms.items():
+        assert windows.terms[k] == pytest.approx(v, rel=1e-5, abs=1e-9), k
+    assert any(not torch.allclose(a, b) for a, b in zip(g_full, g_win, strict=True))  # truncated: not the same
+    cfg_ck = tiny(rollout_steps=14, grad_checkpoint=True)
+    torch.manual_seed(0)
+    policy = build_policy(cfg_ck)
+    ctl = PolicyController(policy, RenderSettings(depth_noise=0.0))
+    ctl.checkpoint = True
+    ep = sample_episodes(cfg, np.random.default_rng(5), [21, 22], kinds=[HOVER, GOAL], max_steps=14)
+    ck = run_rollout(ctl, ep, SimConfig(), 14, generator=torch.Generator().manual_seed(3))
+    assert ck.terms["total"] == pytest.approx(full.terms["total"], rel=1e-6)
+    for a, p in zip(g_full, policy.parameters(), strict=True):
+        assert torch.allclose(a, p.grad, rtol=1e-4, atol=1e-7)
+
+
+@pytest.mark.parametrize("yaw", ["fixed-random", "free"])
+def test_yaw_strategies(yaw: str) -> None:
+    cfg = tiny(yaw=yaw, rollout_steps=15)
+    policy = build_policy(cfg)
+    ep = sample_episodes(cfg, np.random.default_rng(2), [31, 32], kinds=[GOAL, GOAL], max_steps=15)
+    sim = SimConfig(yaw_mode=cfg.yaw_mode)
+    res = run_rollout(PolicyController(policy), ep, sim, 15, generator=torch.Generator().manual_seed(0), grad=False)
+    to_goal = ep.goal - res.final_state.p
+    want = torch.atan2(to_goal[:, 1], to_goal[:, 0])
+    err0 = torch.remainder(ep.yaw - want + math.pi, 2 * math.pi) - math.pi
+    err1 = torch.remainder(res.final_state.yaw - want + math.pi, 2 * math.pi) - math.pi
+    if yaw == "fixed-random":
+        assert torch.equal(res.final_state.yaw, ep.yaw)  # held all episode
+    else:  # 1 s of a 4/s first-order turn toward the goal: under 5% of the initial error left
+        assert (err1.abs() <= 0.05 * err0.abs() + 0.02).all(), (err0, err1)
+
+
+@pytest.mark.parametrize("method", ["cube6", "fisheye4", "zhang2025-cnn"])
+def test_other_rigs_train_with_the_same_trainer(method: str, tmp_path: Path) -> None:
+    trainer = Trainer(preset("tiny", method, iterations=1, val_every=0, yaw="free"), tmp_path / method)
+    before = [p.detach().clone() for p in trainer.policy.parameters()]
+    row = trainer.train_iteration()
+    assert math.isfinite(row["total"]) and row["grad_norm"] > 0
+    assert trainer.controller.last_depth.shape[1:] == trainer.policy.spec.depth_shape
+    assert any(not torch.equal(a, b) for a, b in zip(before, trainer.policy.parameters(), strict=True))
+
+
+# ----- CLI, resume, DDP -----
+def _rows(run: Path) -> list[dict[str, str]]:
+    with (run / "log.csv").open() as f:
+        return [r for r in csv.DictReader(f) if r["total"]]
+
+
+def test_tiny_preset_runs_end_to_end_through_the_cli(tmp_path: Path, capsys) -> None:
+    run = tmp_path / "run"
+    assert main(["train", "--preset", "tiny", "--out", str(run), "--no-progress"]) == 0
+    rows = _rows(run)
+    assert [int(r["iteration"]) for r in rows] == [1, 2, 3]
+    assert all(math.isfinite(float(r["total"])) and float(r["total"]) > 0 for r in rows)
+    assert (run / "loss.png").stat().st_size > 1000
+    policy = load(run / "checkpoint" / "policy")
+    assert policy.name == "fly360" and policy.spec.height == 16
+    assert main(["plot", str(run)]) == 0
+    assert "validation success" in capsys.readouterr().out
+    # the same --out again without --resume is refused, and so is resuming with other options
+    assert main(["train", "--preset", "tiny", "--out", str(run), "--no-progress"]) == 2
+    assert main(["train", "--preset", "tiny", "--out", str(run), "--resume", "--set", "batch_size=3"]) == 2
+    assert main(["train", "--preset", "tiny", "--out", str(tmp_path / "new"), "--resume"]) == 2
+    assert main(["train", "--preset", "tiny", "--out", str(tmp_path / "x"), "--set", "nope=1"]) == 2
+    err = capsys.readouterr().err
+    assert "already holds a run" in err and "batch_size" in err and "no checkpoint" in err and "nope" in err
+
+
+def test_resume_reproduces_the_uninterrupted_run(tmp_path: Path) -> None:
+    cfg = tiny(iterations=4, val_every=0)
+    a = Trainer(cfg, tmp_path / "a")
+    rows_a = a.run(progress=False)
+    b = Trainer(cfg, tmp_path / "b")
+    b.run(until=2, progress=False)
+    del b
+    b = Trainer(cfg, tmp_path / "b", resume=True)
+    assert b.iteration == 2
+    rows_b = b.run(progress=False)
+    keys = ("total", "tracking", "avoid", "collide", "grad_norm", "lr")
+    assert [[r[k] for k in keys] for r in rows_a[2:]] == [[r[k] for k in keys] for r in rows_b]
+    for pa, pb in zip(a.policy.parameters(), b.policy.parameters(), strict=True):
+        assert torch.equal(pa, pb)
+    assert [r["total"] for r in _rows(tmp_path / "a")] == [r["total"] for r in _rows(tmp_path / "b")]
+
+
+def _ddp_worker(rank: int, store: str, out: str) -> None:
+    import torch.distributed as dist
+
+    set_threads(1)
+    dist.init_process_group("gloo", init_method=f"file://{store}", rank=rank, world_size=2)
+    try:
+        cfg = tiny(iterations=2, val_every=0)
+        trainer = Trainer(cfg, Path(out) / "run")
+        init = [p.detach().clone() for p in trainer.policy.parameters()]
+        rows = trainer.run(progress=False)
+        params = torch.cat([p.detach().reshape(-1) for p in trainer.policy.parameters()])
+        moved = float(sum((p.detach() - q).abs().sum() for p, q in zip(trainer.policy.parameters(), init, strict=True)))
+        save_file({"params": params.contiguous()}, str(Path(out) / f"rank{rank}.safetensors"))
+        info = {"moved": moved, "local": trainer.local_loss, "total": rows[-1]["total"]}
+        (Path(out) / f"rank{rank}.json").write_text(json.dumps(info))
+    finally:
+        dist.destroy_process_group()
+
+
+@pytest.mark.slow  # two fresh processes import torch and numba (~1 min on 2 busy cores)
+@pytest.mark.skipif(sys.platform == "win32", reason="gloo file store")
+def test_two_rank_data_parallel_keeps_parameters_identical(tmp_path: Path) -> None:
+    import torch.multiprocessing as mp
+
+    mp.spawn(_ddp_worker, args=(str(tmp_path / "store"), str(tmp_path)), nprocs=2, join=True)
+    p0, p1 = (load_file(str(tmp_path / f"rank{k}.safetensors"))["params"] for k in (0, 1))
+    r0, r1 = (json.loads((tmp_path / f"rank{k}.json").read_text()) for k in (0, 1))
+    assert torch.equal(p0, p1)  # the same update on both ranks
+    assert r0["moved"] > 0 and r1["moved"] > 0  # ... which did move the parameters
+    assert r0["local"] != r1["local"]  # each rank simulated its own batch
+    assert r0["total"] == pytest.approx(0.5 * (r0["local"] + r1["local"]))  # the logged loss is the mean
