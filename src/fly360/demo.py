@@ -61,7 +61,8 @@ def run_demo(out: Path, *, env: str = "park", seed: int = 0, height: int = 256, 
     fig.tight_layout()
     fig.savefig(paths["depth"], dpi=110)
     plt.close(fig)
-    print(f"rendered {env} seed {seed} from {np.round(p, 2).tolist()}: nearest surface {depth.min():.2f} m (ground included)")
+    where = np.round(p, 2).tolist()
+    print(f"rendered {env} seed {seed} from {where}: nearest surface {depth.min():.2f} m (ground included)")
     for name, path in paths.items():
         print(f"  {name:9s} {path}")
     return paths
