@@ -1,7 +1,9 @@
 """``fly360 demo``: the README's main job.
 
-Until the benchmark and shipped weights exist, the demo generates a park world, renders a panorama (RGB and
-metric depth) from one of its free spawn points, and saves the pictures a person can look at.
+It generates a park world and renders a panorama (RGB and the policy's 64x128 metric depth) from a free
+spawn point, then flies the benchmark's easiest hover setting (3 spheres of 0.3 m thrown at 2.5 m/s) with
+every method that needs no training (``no-avoid``, ``oracle``) and every shipped checkpoint under
+``weights/`` that it finds, printing one SR/CT line each and saving a trajectory plot per method.
 """
 
 from __future__ import annotations
@@ -68,9 +70,42 @@ def run_demo(out: Path, *, env: str = "park", seed: int = 0, height: int = 256, 
     return paths
 
 
+def run_hover_demo(out: Path, *, trials: int, duration: float, seed: int, weights: Path) -> dict[str, Path]:
+    """Hover in the park with the references and any shipped checkpoints; returns the plot per method."""
+    from fly360.bench import Setting, run, save
+    from fly360.bench.replay import plot_run
+    from fly360.tasks import TaskSpec
+
+    methods: list[tuple[str, str | None]] = [("no-avoid", None), ("oracle", None)]
+    for name in ("fly360", "zhang2025-cnn"):
+        if (weights / name / "config.json").is_file():
+            methods.append((name, str(weights / name)))
+    spec = TaskSpec("hover", env="park", objects=3, speed=2.5, duration=duration)
+    plots = {}
+    for method, checkpoint in methods:
+        result = run(Setting(spec, method, checkpoint, trials=trials, seed=seed))
+        run_dir = out / f"hover-{method}"
+        save(result, run_dir)
+        plots[method] = plot_run(run_dir, out / f"hover-{method}.png")
+        print(result.line())
+    for method, path in plots.items():
+        print(f"  trajectories {method:14s} {path}")
+    return plots
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="the main demo: render a panorama of a generated park world")
     p.add_argument("--out", type=Path, default=Path("demo"), help="output directory")
     p.add_argument("--env", default="park")
     p.add_argument("--seed", type=int, default=0)
-    p.set_defaults(func=lambda a: run_demo(a.out, env=a.env, seed=a.seed) and 0)
+    p.add_argument("--trials", type=int, default=4, help="hover trials per method (0: panorama only)")
+    p.add_argument("--duration", type=float, default=30.0, help="hover episode length, s (the benchmark: 120)")
+    p.add_argument("--weights", type=Path, default=Path("weights"), help="folder of shipped checkpoints")
+    p.set_defaults(func=_main)
+
+
+def _main(args: argparse.Namespace) -> int:
+    run_demo(args.out, env=args.env, seed=args.seed)
+    if args.trials > 0:
+        run_hover_demo(args.out, trials=args.trials, duration=args.duration, seed=args.seed, weights=args.weights)
+    return 0
