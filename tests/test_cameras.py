@@ -177,3 +177,31 @@ def test_erp_seam_wraps() -> None:
     dirs = back.directions(torch.float64)[0]
     expected = 2.0 + dirs[..., 0] / torch.linalg.norm(dirs[..., :2], dim=-1)
     assert torch.allclose(out, expected, atol=0.01)
+
+
+def test_rendered_cube_resampled_to_erp_agrees_with_rendered_erp() -> None:
+    """The issue's check on a real scene: cube faces rendered, resampled to ERP, against ERP rendered directly."""
+    from fly360.policies import encode_depth
+    from fly360.render import render
+    from fly360.scene import SceneBatch
+    from fly360.scene.generators import generate
+
+    scene = generate("park", 1)
+    batch = SceneBatch.from_scenes([scene])
+    position = torch.tensor([scene.spawn_points[0]], dtype=torch.float32)
+    rotation = rpy_to_matrix(torch.tensor([[0.05, -0.1, 0.7]]))
+    erp = erp_rig(64, 128)
+    cube = cube_rig(96)
+    direct = render(batch, erp, position, rotation, 40.0).depth
+    faces = render(batch, cube, position, rotation, 40.0).depth
+    resampled = resample(faces, cube, erp, mode="nearest", max_range=40.0)
+    rel = ((resampled - direct).abs() / direct)[0, 0]
+    # Sub-pixel direction differences move silhouettes and, near the horizon, the grazing ground a lot in
+    # metres; in the policy's inverse-depth encoding the two images agree almost everywhere.
+    encoded_gap = (encode_depth(resampled) - encode_depth(direct)).abs()
+    assert float((encoded_gap < 0.05).float().mean()) > 0.995
+    assert float((rel < 0.05).float().mean()) > 0.97
+    assert float(rel.median()) < 0.005
+    # without max_range, planar misses (40 m on the face) would read as radial distances beyond 40 m
+    naive = resample(faces, cube, erp, mode="nearest")
+    assert float((naive > 40.5).float().mean()) > 0.2

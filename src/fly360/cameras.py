@@ -242,6 +242,7 @@ def resample(
     *,
     kind: Literal["depth", "color"] = "depth",
     mode: Literal["bilinear", "nearest"] = "bilinear",
+    max_range: float | None = None,
 ) -> Tensor:
     """Resample images of rig ``src`` into rig ``dst`` (both mounted on the same body).
 
@@ -249,6 +250,8 @@ def resample(
     planar values are turned into radial distance before sampling and back into the destination's
     convention after. Each destination ray is taken from the source view whose optical axis is closest to
     it among views that see it (ERP sees everything). Destination pixels no source view sees hold 0.
+    With ``max_range`` (the renderer's), depth values at or beyond it mean "nothing hit" in every convention:
+    they stay exactly ``max_range`` instead of being rescaled like a planar hit would be.
     Returns ``(B, V_dst, H_dst, W_dst)`` or ``(B, V_dst, C, H_dst, W_dst)``.
     """
     color = images.dim() == 5
@@ -261,7 +264,10 @@ def resample(
     x = images if color else images.unsqueeze(2)
     if kind == "depth":
         scale = src.radial_to_stored(x.dtype).to(x.device)[None, :, None]
+        miss = x >= max_range if max_range is not None else None
         x = torch.where(scale > 0, x / scale.clamp_min(1e-6), torch.zeros_like(x))
+        if miss is not None:
+            x = torch.where(miss, torch.full_like(x, max_range), x)
     bsz, _, ch, hs, ws = x.shape
     out_views = []
     dst_dirs = dst.directions(torch.float64)
@@ -280,7 +286,8 @@ def resample(
             sampled = _sample_view(x[:, si], col, row, wrap=sview.model == "erp", mode=mode)
             acc = torch.where(take.to(x.device)[None, None], sampled, acc)
         if kind == "depth":
-            acc = acc * dst.radial_to_stored(x.dtype)[vi].to(x.device)
+            stored = acc * dst.radial_to_stored(x.dtype)[vi].to(x.device)
+            acc = stored if max_range is None else torch.where(acc >= max_range, acc.clamp_max(max_range), stored)
         out_views.append(acc)
     out = torch.stack(out_views, 1)
     return out if color else out.squeeze(2)
