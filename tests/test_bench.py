@@ -202,3 +202,21 @@ def test_robustness_table_puts_the_papers_fly360_beside_ours():
         "| oracle | 0 | - | - | 9/10 | 0.01 | - | - |"
     ]  # a depth-blind reference has rows only where it ran
     assert sum(r.startswith("| paper: Fly360 |") for r in lines) == 4
+
+
+def test_fast_policy_path_is_recorded_and_flies_like_the_exact_network(tmp_path):
+    import numpy as np
+
+    from fly360.policies import build, save
+
+    save(build("fly360"), tmp_path / "fly360")
+    common = ["bench", "--method", "fly360", "--checkpoint", str(tmp_path / "fly360"), "--task", "hover",
+              "--trials", "2", "--duration", "0.5"]  # fmt: skip
+    assert main([*common, "--out", str(tmp_path / "fast")]) == 0
+    assert main([*common, "--exact-policy", "--out", str(tmp_path / "exact")]) == 0
+    fast = json.loads((tmp_path / "fast" / "results.json").read_text())
+    exact = json.loads((tmp_path / "exact" / "results.json").read_text())
+    assert fast["setting"]["fast_policy"] is True and exact["setting"]["fast_policy"] is False
+    p_fast = np.load(tmp_path / "fast" / "episodes.npz")["p"]
+    p_exact = np.load(tmp_path / "exact" / "episodes.npz")["p"]
+    assert np.abs(p_fast - p_exact).max() < 1e-2

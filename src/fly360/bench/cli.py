@@ -29,6 +29,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--suite", choices=list(SUITES), default=None, help="run a whole suite instead of one setting")
     p.add_argument("--checkpoints", default=None, help="suite: folder of checkpoint directories (one per method)")
     p.add_argument("--methods", default=None, help="suite: comma-separated subset of methods to run")
+    p.add_argument(
+        "--exact-policy",
+        action="store_true",
+        help="run a policy's fp32 network as trained (default: the deployment fast path, ~2x faster)",
+    )
     p.add_argument("--plot", action="store_true", help="also draw the run's trajectory plot")
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=_bench)
@@ -50,14 +55,16 @@ def _bench(args: argparse.Namespace) -> int:
     if args.suite is not None:
         methods = [m.strip() for m in args.methods.split(",")] if args.methods else None
         doc = run_suite(args.suite, args.out, checkpoints=args.checkpoints, methods=methods, trials=args.trials,
-                        seed=args.seed, duration=args.duration)  # fmt: skip
+                        seed=args.seed, duration=args.duration, fast_policy=not args.exact_policy)  # fmt: skip
         print(f"suite {args.suite}: {len(doc['runs'])} runs in {doc['wall_s']:.1f} s -> {args.out}/tables.md")
         return 0
     if args.method is None:
         raise Fly360Error("--method is required (or --suite)")
     spec = TaskSpec(args.task, args.env, args.scene, args.objects, args.speed, args.radius,
                     120.0 if args.duration is None else args.duration)  # fmt: skip
-    setting = Setting(spec.resolved(), args.method, args.checkpoint, args.trials, args.seed, args.depth_noise)
+    setting = Setting(
+        spec.resolved(), args.method, args.checkpoint, args.trials, args.seed, args.depth_noise, not args.exact_policy
+    )
     result = run(setting)
     path = save(result, args.out)
     if args.plot:

@@ -31,8 +31,13 @@ class DepthNoise:
 
 
 def make_controller(method: str, checkpoint: str | Path | None = None, *, depth_noise: float = 0.0,
-                    seed: int = 0) -> Controller:  # fmt: skip
-    """``no-avoid`` / ``oracle``, or the policy of ``checkpoint`` (any label, e.g. ``fly360-free-yaw``)."""
+                    seed: int = 0, fast: bool = True) -> Controller:  # fmt: skip
+    """``no-avoid`` / ``oracle``, or the policy of ``checkpoint`` (any label, e.g. ``fly360-free-yaw``).
+
+    ``fast``: run the policy as deployed, through :func:`fly360.policies.inference.optimize_for_inference`
+    (bf16 encoder where the CPU has it, int8 visual projection; actions within 1e-2 m/s of fp32, about 2x
+    faster), for networks it supports; others, and ``fast=False``, run the fp32 network as trained.
+    """
     if method == "no-avoid":
         return GoalTracker()
     if method == "oracle":
@@ -43,7 +48,15 @@ def make_controller(method: str, checkpoint: str | Path | None = None, *, depth_
         )
     if not Path(checkpoint).exists():
         raise Fly360Error(f"checkpoint {checkpoint} not found (method {method!r})")
-    controller = PolicyController(load(checkpoint))
+    policy = load(checkpoint)
+    if fast:
+        from fly360.policies.inference import optimize_for_inference
+
+        try:
+            policy = optimize_for_inference(policy)
+        except Fly360Error:  # a network the fast path does not cover (vit-*) runs as trained
+            pass
+    controller = PolicyController(policy)
     if depth_noise > 0:
         return DepthNoise(controller, depth_noise, torch.Generator().manual_seed(int(seed) + 7919))
     return controller

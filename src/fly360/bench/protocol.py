@@ -38,6 +38,7 @@ class Setting:
     trials: int = 10
     seed: int = 0
     depth_noise: float = 0.0  # gamma of the robustness study
+    fast_policy: bool = True  # run a policy through optimize_for_inference (see fly360.bench.methods)
 
     def label(self) -> str:
         s = self.spec.resolved()
@@ -91,12 +92,12 @@ def run(setting: Setting, controller: Controller | None = None, *, duration: flo
     """Run every trial of ``setting`` as one batch and compute the metrics (``duration`` overrides the spec's)."""
     spec = setting.spec if duration is None else TaskSpec(**{**asdict(setting.spec), "duration": duration})
     setting = Setting(spec.resolved(), setting.method, setting.checkpoint, setting.trials, setting.seed,
-                      setting.depth_noise)  # fmt: skip
+                      setting.depth_noise, setting.fast_policy)  # fmt: skip
     if not isinstance(setting.trials, int) or setting.trials < 1:
         raise Fly360Error(f"trials must be a positive integer, got {setting.trials!r}")
     if controller is None:
         controller = make_controller(setting.method, setting.checkpoint, depth_noise=setting.depth_noise,
-                                     seed=setting.seed)  # fmt: skip
+                                     seed=setting.seed, fast=setting.fast_policy)  # fmt: skip
     start = time.perf_counter()
     with torch.no_grad(), single_thread():
         batch = TaskBatch(setting.spec, setting.trials, setting.seed)
@@ -138,6 +139,7 @@ def save(result: Run, out: str | Path) -> Path:
             "checkpoint": s.checkpoint,
             "trials": s.trials,
             "depth_noise": s.depth_noise,
+            "fast_policy": s.fast_policy,
             "reference": s.method in REFERENCES,
             **b.spec.to_dict(),
             "max_speed": b.spec.max_speed,

@@ -72,7 +72,7 @@ def find_checkpoints(root: str | Path | None) -> dict[str, str]:
 
 
 def run_suite(name: str, out: str | Path, *, checkpoints: str | Path | None = None, methods: list[str] | None = None,
-              trials: int = 10, seed: int = 0, duration: float | None = None,
+              trials: int = 10, seed: int = 0, duration: float | None = None, fast_policy: bool = True,
               log: Callable[[str], None] = print) -> dict:  # fmt: skip
     """Run suite ``name`` for the checkpoints under ``checkpoints`` and the references (or only ``methods``).
 
@@ -92,7 +92,7 @@ def run_suite(name: str, out: str | Path, *, checkpoints: str | Path | None = No
         for entry in SUITES[name]():
             if method in REFERENCES and entry.depth_noise > 0:
                 continue
-            setting = Setting(entry.spec, method, found.get(method), trials, seed, entry.depth_noise)
+            setting = Setting(entry.spec, method, found.get(method), trials, seed, entry.depth_noise, fast_policy)
             result: Run = run(setting, duration=duration)
             save(result, out / method / setting.label())
             log(result.line())
