@@ -3,8 +3,9 @@
 Per (environment, view) pair, in parallel: the ground and ceiling are solved analytically for every
 pixel; then each primitive is moved into the view frame, its bounding sphere's cone is mapped to a pixel
 rectangle by the view's camera model (:func:`_footprint`, the only model-specific step), and exact
-ray-primitive intersection runs inside that rectangle only, keeping the nearest hit (a z-buffer). A pixel
-whose current depth is already nearer than the bounding sphere skips the exact test. Elongated primitives
+ray-primitive intersection runs inside that rectangle only, keeping the nearest hit (a z-buffer). The
+per-pixel test is branch-free and runs over contiguous runs of a row, so LLVM vectorises it (SIMD over
+pixels): testing every pixel of a run is cheaper than a per-pixel early-out. Elongated primitives
 (poles, bars, walls) that look big are covered by a few balls along their long axis instead of one, and
 wide ERP footprints are cut row by row to the cone's longitude span.
 
@@ -148,54 +149,75 @@ def _footprint(model, prm, h, w, cx, cy, cz, dist, radius):
 @njit(cache=True, inline="always", error_model="numpy")
 def _intersect(kind, q, dx, dy, dz):
     """Distance along the unit ray ``d`` from the origin to the primitive prepared in ``q`` (view frame);
-    0 if the origin is inside, ``_MISS`` if it misses. Layout of ``q``: see :func:`_prepare`."""
+    0 if the origin is inside, ``_MISS`` if it misses. Branch-free (selects only) so that the pixel loop of
+    :func:`_scan` vectorises. Layout of ``q`` (set in the kernel): centre 0-2, bounding radius 3, centre
+    distance 4, then sphere: 5 = |c|^2 - r^2; cylinder: axis 5-7, (origin - c).axis 8, its perpendicular
+    part squared 9, r^2 10, half length 11, facing cap offset 12, inside flag 13; box: axes 5-13, (origin - c)
+    along them 14-16, half extents 17-19."""
     if kind == KIND_SPHERE:
-        cc = q[5]
-        if cc <= 0.0:
-            return 0.0
         b = dx * q[0] + dy * q[1] + dz * q[2]
-        disc = b * b - cc
-        if b <= 0.0 or disc < 0.0:
-            return _MISS
-        return cc / (b + math.sqrt(disc))
+        disc = b * b - q[5]
+        t = q[5] / (b + math.sqrt(max(disc, 0.0)))
+        t = t if (b > 0.0) & (disc >= 0.0) else _MISS
+        return t if q[5] > 0.0 else 0.0  # q[5] <= 0: the camera is inside
     if kind == KIND_CYLINDER:
         wp, w2perp, r2, hl = q[8], q[9], q[10], q[11]
         cq = w2perp - r2
-        if cq <= 0.0 and abs(wp) <= hl:
-            return 0.0
         dp = dx * q[5] + dy * q[6] + dz * q[7]
         dw = -(dx * q[0] + dy * q[1] + dz * q[2])
         a = 1.0 - dp * dp
         bq = dw - dp * wp
-        best = _MISS
-        if cq > 0.0 and bq < 0.0:  # side wall, entering root
-            disc = bq * bq - a * cq
-            if disc >= 0.0:
-                t = cq / (-bq + math.sqrt(disc))
-                if abs(wp + t * dp) <= hl:
-                    best = t
-        if abs(wp) > hl and dp != 0.0:  # the cap facing the camera
-            t = ((hl if wp > 0.0 else -hl) - wp) / dp
-            if 0.0 < t < best and w2perp + 2.0 * t * bq + t * t * a <= r2:
-                best = t
-        return best
+        disc = bq * bq - a * cq
+        ts = cq / (-bq + math.sqrt(max(disc, 0.0)))  # side wall, entering root
+        side = (cq > 0.0) & (bq < 0.0) & (disc >= 0.0) & (abs(wp + ts * dp) <= hl)
+        best = ts if side else _MISS
+        tc = q[12] / dp  # the cap facing the camera (q[12] = its offset along the axis, 0 if none faces it)
+        cap = (q[12] != 0.0) & (tc > 0.0) & (tc < best) & (w2perp + 2.0 * tc * bq + tc * tc * a <= r2)
+        t = tc if cap else best
+        return t if q[13] == 0.0 else 0.0  # q[13] = 1: the camera is inside
     # box: slabs along its three axes
     tnear, tfar = -_MISS, _MISS
     for k in range(3):
         dk = dx * q[5 + 3 * k] + dy * q[6 + 3 * k] + dz * q[7 + 3 * k]
-        if abs(dk) < 1.0e-12:
-            dk = 1.0e-12
+        dk = dk if abs(dk) >= 1.0e-12 else 1.0e-12
         ok, hk = q[14 + k], q[17 + k]
         inv = 1.0 / dk
         t1 = (-hk - ok) * inv
         t2 = (hk - ok) * inv
-        if t1 > t2:
-            t1, t2 = t2, t1
-        tnear = max(tnear, t1)
-        tfar = min(tfar, t2)
-    if tnear > tfar or tfar <= 0.0:
-        return _MISS
-    return max(tnear, 0.0)
+        tnear = max(tnear, min(t1, t2))
+        tfar = min(tfar, max(t1, t2))
+    return max(tnear, 0.0) if (tnear <= tfar) & (tfar > 0.0) else _MISS
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _scan(kind, q, gid, dx, dy, dz, depth, ids, want_id, p0, p1):
+    """Exact test of pixels ``p0 <= p < p1`` (one contiguous run of a row), keeping the nearest hit.
+
+    Written so that LLVM vectorises it: ``q`` is a tuple (no aliasing with ``depth``), the arrays are
+    sliced so the index starts at 0 (no negative-index wrap), the z-buffer update is a select."""
+    n = p1 - p0
+    if n <= 0:
+        return
+    sx, sy, sz, sd = dx[p0:p1], dy[p0:p1], dz[p0:p1], depth[p0:p1]
+    si = ids[p0:p1] if want_id else ids[0:1]
+    for p in range(n):
+        t = _intersect(kind, q, sx[p], sy[p], sz[p])
+        d0 = sd[p]
+        hit = t < d0
+        if want_id:
+            si[p] = gid if hit else si[p]
+        sd[p] = t if hit else d0
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _scan_kind(kind, q, gid, dx, dy, dz, depth, ids, want_id, p0, p1):
+    """:func:`_scan` compiled once per primitive kind (the literal kind folds the branches away)."""
+    if kind == KIND_SPHERE:
+        _scan(KIND_SPHERE, q, gid, dx, dy, dz, depth, ids, want_id, p0, p1)
+    elif kind == KIND_CYLINDER:
+        _scan(KIND_CYLINDER, q, gid, dx, dy, dz, depth, ids, want_id, p0, p1)
+    else:
+        _scan(KIND_BOX, q, gid, dx, dy, dz, depth, ids, want_id, p0, p1)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -236,6 +258,10 @@ def _raster_ball(kind, q, gid, fx, fy, fz, radius, dirs, depth, ids, want_id, mo
         return
     i0, i1, j0, j1 = _footprint(model, prm, h, w, fx, fy, fz, dist, radius)
     dx, dy, dz = dirs[0], dirs[1], dirs[2]
+    qt = (
+        q[0], q[1], q[2], q[3], q[4], q[5], q[6], q[7], q[8], q[9],
+        q[10], q[11], q[12], q[13], q[14], q[15], q[16], q[17], q[18], q[19],
+    )  # fmt: skip
     refine = model == 0 and _ROW_REFINE <= j1 - j0 < w - 1 and dist > radius
     if refine:  # pixel in the cone <=> sin(lat) sin(lat_c) + cos(lat) cos(lat_c) cos(dlon) >= cos(alpha)
         rho = math.sqrt(fx * fx + fy * fy)
@@ -255,20 +281,11 @@ def _raster_ball(kind, q, gid, fx, fy, fz, radius, dirs, depth, ids, want_id, mo
                 half = (0.5 * math.pi - _asin_fast(c) + _MARGIN) * cols
                 a, b = _span(ccol - half, ccol + half, w)
                 a, b = max(a, j0), min(b, j1)
-        for jj in range(a, b + 1):
-            j = jj
-            if j < 0:
-                j += w
-            elif j >= w:
-                j -= w
-            pix = row + j
-            if lower >= depth[pix]:
-                continue
-            t = _intersect(kind, q, dx[pix], dy[pix], dz[pix])
-            if t < depth[pix]:
-                depth[pix] = t
-                if want_id:
-                    ids[pix] = gid
+        for part in range(-1, 2):  # ERP columns may wrap: the parts of [a, b] left of, inside, right of [0, W)
+            lo, hi = max(a, part * w), min(b, part * w + w - 1)
+            if lo <= hi:
+                off = row - part * w
+                _scan_kind(kind, qt, gid, dx, dy, dz, depth, ids, want_id, off + lo, off + hi + 1)
 
 
 @njit(cache=True, error_model="numpy")
@@ -318,6 +335,17 @@ def _planes(dirs, depth, ids, want_id, ux, uy, uz, hg, hc, max_range):
             ids[p] = -1 if t >= max_range else (0 if up < 0.0 else 1)
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def _slot(n, ns_b, nc_b, ns, nc):
+    """The n-th primitive of an environment (its spheres, cylinders, boxes in turn): index within its kind's
+    padded array and index ``g`` in the batch's padded order (spheres, then cylinders, then boxes)."""
+    if n < ns_b:
+        return n, n
+    if n < ns_b + nc_b:
+        return n - ns_b, ns + n - ns_b
+    return n - ns_b - nc_b, ns + nc + n - ns_b - nc_b
+
+
 @njit(cache=True, parallel=True, error_model="numpy")
 def _render_kernel(
     dirs, scale, needs_scale, mounts, models, params, rows, h, w,
@@ -348,60 +376,41 @@ def _render_kernel(
         _planes(d, depth, idv, want_id, m[2, 0], m[2, 1], m[2, 2], hg, hc, max_range)
         q = np.empty(20)
         model, prm = models[v], params[v]
-        for n in range(s_n[b]):
-            _set_center(q, _to_view(m, px, py, pz, s_c[b, n, 0], s_c[b, n, 1], s_c[b, n, 2]))
-            r = s_r[b, n]
-            q[3] = r
-            q[5] = q[4] * q[4] - r * r
-            gid = PRIM_OFFSET + n
-            _raster(
-                KIND_SPHERE, q, gid, 0.0, 0.0, 1.0, 0.0, r, d, depth, idv, want_id, model, prm, rows, h, w, max_range
-            )
-        for n in range(c_n[b]):
-            _set_center(q, _to_view(m, px, py, pz, c_c[b, n, 0], c_c[b, n, 1], c_c[b, n, 2]))
-            r, hl, a = c_r[b, n], c_h[b, n], c_a[b, n]
-            q[3] = math.sqrt(r * r + hl * hl)
-            q[5], q[6], q[7] = m[a, 0], m[a, 1], m[a, 2]  # world axis a in the view frame
-            wp = -(q[0] * q[5] + q[1] * q[6] + q[2] * q[7])  # (origin - centre) . axis
-            q[8], q[9], q[10], q[11] = wp, q[4] * q[4] - wp * wp, r * r, hl
-            gid = PRIM_OFFSET + ns + n
-            _raster(
-                KIND_CYLINDER,
-                q,
-                gid,
-                q[5],
-                q[6],
-                q[7],
-                hl,
-                r,
-                d,
-                depth,
-                idv,
-                want_id,
-                model,
-                prm,
-                rows,
-                h,
-                w,
-                max_range,
-            )
-        for n in range(b_n[b]):
-            _set_center(q, _to_view(m, px, py, pz, b_c[b, n, 0], b_c[b, n, 1], b_c[b, n, 2]))
-            hx, hy, hz = b_h[b, n, 0], b_h[b, n, 1], b_h[b, n, 2]
-            q[3] = math.sqrt(hx * hx + hy * hy + hz * hz)
-            cy, sy = math.cos(b_y[b, n]), math.sin(b_y[b, n])
-            q[5], q[6], q[7] = _axis_to_view(m, cy, sy, 0.0)
-            q[8], q[9], q[10] = _axis_to_view(m, -sy, cy, 0.0)
-            q[11], q[12], q[13] = m[2, 0], m[2, 1], m[2, 2]
-            for e in range(3):  # (origin - centre) . axis, half extent
-                q[14 + e] = -(q[0] * q[5 + 3 * e] + q[1] * q[6 + 3 * e] + q[2] * q[7 + 3 * e])
-            q[17], q[18], q[19] = hx, hy, hz
-            e = 0 if hx >= hy and hx >= hz else (1 if hy >= hz else 2)  # split along the longest side
-            hl = q[17 + e]
-            cross = math.sqrt(max(q[3] * q[3] - hl * hl, 0.0))
-            ax, ay, az = q[5 + 3 * e], q[6 + 3 * e], q[7 + 3 * e]
-            gid = PRIM_OFFSET + ns + nc + n
-            _raster(KIND_BOX, q, gid, ax, ay, az, hl, cross, d, depth, idv, want_id, model, prm, rows, h, w, max_range)
+        for n in range(s_n[b] + c_n[b] + b_n[b]):
+            i, g = _slot(n, s_n[b], c_n[b], ns, nc)
+            gid = PRIM_OFFSET + g
+            if g < ns:
+                _set_center(q, _to_view(m, px, py, pz, s_c[b, i, 0], s_c[b, i, 1], s_c[b, i, 2]))
+                r = s_r[b, i]
+                q[3] = r
+                q[5] = q[4] * q[4] - r * r
+                kind, ax, ay, az, hl, cross = KIND_SPHERE, 0.0, 0.0, 1.0, 0.0, r
+            elif g < ns + nc:
+                _set_center(q, _to_view(m, px, py, pz, c_c[b, i, 0], c_c[b, i, 1], c_c[b, i, 2]))
+                r, hl, a = c_r[b, i], c_h[b, i], c_a[b, i]
+                q[3] = math.sqrt(r * r + hl * hl)
+                q[5], q[6], q[7] = m[a, 0], m[a, 1], m[a, 2]  # world axis a in the view frame
+                wp = -(q[0] * q[5] + q[1] * q[6] + q[2] * q[7])  # (origin - centre) . axis
+                q[8], q[9], q[10], q[11] = wp, q[4] * q[4] - wp * wp, r * r, hl
+                q[12] = ((hl if wp > 0.0 else -hl) - wp) if abs(wp) > hl else 0.0  # axial offset of the facing cap
+                q[13] = 1.0 if q[9] <= q[10] and abs(wp) <= hl else 0.0  # the camera is inside
+                kind, ax, ay, az, cross = KIND_CYLINDER, q[5], q[6], q[7], r
+            else:
+                _set_center(q, _to_view(m, px, py, pz, b_c[b, i, 0], b_c[b, i, 1], b_c[b, i, 2]))
+                hx, hy, hz = b_h[b, i, 0], b_h[b, i, 1], b_h[b, i, 2]
+                q[3] = math.sqrt(hx * hx + hy * hy + hz * hz)
+                cy, sy = math.cos(b_y[b, i]), math.sin(b_y[b, i])
+                q[5], q[6], q[7] = _axis_to_view(m, cy, sy, 0.0)
+                q[8], q[9], q[10] = _axis_to_view(m, -sy, cy, 0.0)
+                q[11], q[12], q[13] = m[2, 0], m[2, 1], m[2, 2]
+                for e in range(3):  # (origin - centre) . axis, half extent
+                    q[14 + e] = -(q[0] * q[5 + 3 * e] + q[1] * q[6 + 3 * e] + q[2] * q[7 + 3 * e])
+                q[17], q[18], q[19] = hx, hy, hz
+                e = 0 if hx >= hy and hx >= hz else (1 if hy >= hz else 2)  # split along the longest side
+                hl = q[17 + e]
+                cross = math.sqrt(max(q[3] * q[3] - hl * hl, 0.0))
+                kind, ax, ay, az = KIND_BOX, q[5 + 3 * e], q[6 + 3 * e], q[7 + 3 * e]
+            _raster(kind, q, gid, ax, ay, az, hl, cross, d, depth, idv, want_id, model, prm, rows, h, w, max_range)
         if needs_scale[v]:  # planar depth / outside the image circle; misses keep the max range
             sv = scale[v]
             for p in range(depth.shape[0]):
