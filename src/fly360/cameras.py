@@ -271,6 +271,7 @@ def resample(
     bsz, _, ch, hs, ws = x.shape
     out_views = []
     dst_dirs = dst.directions(torch.float64)
+    dst_scale = dst.radial_to_stored(x.dtype).to(x.device)
     for vi, view in enumerate(dst.views):
         d = dst_dirs[vi]
         best_score = torch.full(d.shape[:2], -math.inf, dtype=torch.float64)
@@ -286,7 +287,7 @@ def resample(
             sampled = _sample_view(x[:, si], col, row, wrap=sview.model == "erp", mode=mode)
             acc = torch.where(take.to(x.device)[None, None], sampled, acc)
         if kind == "depth":
-            stored = acc * dst.radial_to_stored(x.dtype)[vi].to(x.device)
+            stored = acc * dst_scale[vi]
             acc = stored if max_range is None else torch.where(acc >= max_range, acc.clamp_max(max_range), stored)
         out_views.append(acc)
     out = torch.stack(out_views, 1)

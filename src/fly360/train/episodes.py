@@ -27,7 +27,6 @@ from fly360.train.config import TrainConfig
 
 HOVER, GOAL, MOVING = 0, 1, 2
 KIND_NAMES = ("hover", "goal", "moving")
-_PARKED = 1.0e4  # where unused thrown spheres wait (far outside the world)
 
 
 @dataclass(frozen=True)
@@ -141,8 +140,7 @@ def sample_episodes(
     n_dirs = int(1.5 * steps / 15.0 / shortest_flight) + 2  # enough throws for the episode (dt jitter included)
     seed_dirs = int(rng.integers(2**31))
     f32 = torch.float32
-    scenes, slots = add_spheres(scenes, k_max, torch.as_tensor(radius, dtype=f32))
-    scenes = set_spheres(scenes, slots, center=torch.full((b, k_max, 3), _PARKED), velocity=torch.zeros(b, k_max, 3))
+    scenes, slots = add_spheres(scenes, k_max, torch.as_tensor(radius, dtype=f32))  # parked far away, at rest
     directions = random_directions(
         (n_dirs, b, k_max), generator=torch.Generator().manual_seed(seed_dirs),
     )  # fmt: skip

@@ -26,7 +26,7 @@ from fly360.geometry import heading_to_world
 from fly360.scene.primitives import SceneBatch
 from fly360.sim import DroneState, SimConfig, clearance, reset, sample_dt, step
 from fly360.sim.views import target_velocity
-from fly360.train.episodes import Episodes
+from fly360.train.episodes import KIND_NAMES, Episodes
 from fly360.train.losses import LossWeights, rollout_loss
 
 CLEARANCE_CHUNK = 4096  # environments per batched clearance call (bounds its memory)
@@ -56,8 +56,6 @@ class RolloutResult:
             "tracking_error": float(self.tracking_error.mean()),
         }
         if kind is not None:
-            from fly360.train.episodes import KIND_NAMES
-
             for k, name in enumerate(KIND_NAMES):
                 sel = kind == k
                 if bool(sel.any()):
