@@ -16,6 +16,9 @@ COMMAND_MODULES = (
     "fly360.policies.cli",
     "fly360.train.cli",
     "fly360.bench.cli",
+    "fly360.deploy.cli",
+    "fly360.perception.train_depth",
+    "fly360.perception.cli",
 )
 
 

@@ -8,6 +8,7 @@ import json
 from fly360.bench.methods import REFERENCES
 from fly360.bench.suites import SUITES
 from fly360.errors import Fly360Error
+from fly360.perception.backends import BACKENDS as DEPTH_BACKENDS
 from fly360.tasks import ENVS, TASKS, TaskSpec
 
 
@@ -26,7 +27,38 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--trials", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--duration", type=float, default=None, help="episode length in s (default 120; short for tests)")
-    p.add_argument("--suite", choices=list(SUITES), default=None, help="run a whole suite instead of one setting")
+    p.add_argument(
+        "--depth",
+        choices=DEPTH_BACKENDS,
+        default=None,
+        help="full RGB chain: render RGB, estimate depth with this backend, min-pool to the policy input",
+    )
+    p.add_argument("--depth-checkpoint", default=None, help="panodepth / unik3d weights (directory or hub id)")
+    p.add_argument(
+        "--depth-height",
+        type=int,
+        default=None,
+        help="ERP height the depth backend runs at (default: its own size, else the policy's)",
+    )
+    p.add_argument(
+        "--oracle-noise",
+        choices=("gaussian", "realistic"),
+        default="gaussian",
+        help="--depth oracle: noise model (gaussian uses --depth-noise as gamma)",
+    )
+    p.add_argument(
+        "--suite",
+        choices=[*SUITES, "runtime"],
+        default=None,
+        help="run a whole suite instead of one setting (runtime: P / D / C latency, needs --depth)",
+    )
+    p.add_argument("--steps", type=int, default=90, help="runtime suite: control steps per scenario")
+    p.add_argument(
+        "--camera",
+        choices=("dual-fisheye", "erp"),
+        default="dual-fisheye",
+        help="runtime suite: the camera rig perception starts from",
+    )
     p.add_argument("--checkpoints", default=None, help="suite: folder of checkpoint directories (one per method)")
     p.add_argument("--methods", default=None, help="suite: comma-separated subset of methods to run")
     p.add_argument(
@@ -39,7 +71,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_bench)
 
     r = sub.add_parser("replay", help="video of one episode of a benchmark run (ERP depth + top-down view)")
-    r.add_argument("run", help="run directory written by fly360 bench")
+    r.add_argument("run", help="run directory written by fly360 bench, or a fly log (fly360 fly --log) to plot")
     r.add_argument("--episode", type=int, default=0, help="trial index")
     r.add_argument("--out", required=True, help="video file (.mp4, or .gif)")
     r.add_argument("--stride", type=int, default=1, help="use every n-th control step")
@@ -52,19 +84,22 @@ def _bench(args: argparse.Namespace) -> int:
     from fly360.bench.protocol import Setting, run, save
     from fly360.bench.suites import run_suite
 
+    chain = {"depth": args.depth, "depth_checkpoint": args.depth_checkpoint, "depth_height": args.depth_height}
+    if args.suite == "runtime":
+        return _runtime(args)
     if args.suite is not None:
         methods = [m.strip() for m in args.methods.split(",")] if args.methods else None
         doc = run_suite(args.suite, args.out, checkpoints=args.checkpoints, methods=methods, trials=args.trials,
-                        seed=args.seed, duration=args.duration, fast_policy=not args.exact_policy)  # fmt: skip
+                        seed=args.seed, duration=args.duration, fast_policy=not args.exact_policy,
+                        oracle_noise=args.oracle_noise, **chain)  # fmt: skip
         print(f"suite {args.suite}: {len(doc['runs'])} runs in {doc['wall_s']:.1f} s -> {args.out}/tables.md")
         return 0
     if args.method is None:
         raise Fly360Error("--method is required (or --suite)")
     spec = TaskSpec(args.task, args.env, args.scene, args.objects, args.speed, args.radius,
                     120.0 if args.duration is None else args.duration)  # fmt: skip
-    setting = Setting(
-        spec.resolved(), args.method, args.checkpoint, args.trials, args.seed, args.depth_noise, not args.exact_policy
-    )
+    setting = Setting(spec.resolved(), args.method, args.checkpoint, args.trials, args.seed, args.depth_noise,
+                      not args.exact_policy, oracle_noise=args.oracle_noise, **chain)  # fmt: skip
     result = run(setting)
     path = save(result, args.out)
     if args.plot:
@@ -76,8 +111,27 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _runtime(args: argparse.Namespace) -> int:
+    from fly360.bench.runtime import measure_runtime, runtime_table, write_runtime
+
+    if args.method is None or args.checkpoint is None or args.depth is None:
+        raise Fly360Error("--suite runtime needs --method, --checkpoint (an ERP policy) and --depth BACKEND")
+    doc = measure_runtime(args.method, args.checkpoint, depth=args.depth, depth_checkpoint=args.depth_checkpoint,
+                          depth_height=args.depth_height, camera=args.camera, steps=args.steps, seed=args.seed,
+                          fast=not args.exact_policy)  # fmt: skip
+    path = write_runtime(doc, args.out)
+    print(runtime_table(doc))
+    print(json.dumps({"results": str(path)}))
+    return 0
+
+
 def _replay(args: argparse.Namespace) -> int:
     from fly360.bench.replay import plot_run, replay
+    from fly360.deploy.log import is_fly_log, plot_fly_log
+
+    if is_fly_log(args.run):  # a deployment log: timeline + trajectory picture (--out FILE.png)
+        print(f"wrote {plot_fly_log(args.run, args.out)}")
+        return 0
 
     path = replay(args.run, args.episode, args.out, stride=args.stride, max_frames=args.max_frames)
     print(f"wrote {path}")

@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import time
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +39,11 @@ class Setting:
     seed: int = 0
     depth_noise: float = 0.0  # gamma of the robustness study
     fast_policy: bool = True  # run a policy through optimize_for_inference (see fly360.bench.methods)
+    # full perception chain (fly360.bench.methods.PerceptionController): RGB ERP -> depth backend -> policy
+    depth: str | None = None  # None: the policy sees rendered depth; else oracle | panodepth | unik3d
+    depth_checkpoint: str | None = None  # panodepth / unik3d weights
+    depth_height: int | None = None  # ERP height the backend runs at (default: its own size, else the policy's)
+    oracle_noise: str = "gaussian"  # --depth oracle: noise model (gamma = depth_noise for "gaussian")
 
     def label(self) -> str:
         s = self.spec.resolved()
@@ -47,13 +52,19 @@ class Setting:
             parts.append(f"r{s.radius:g}")
         if self.depth_noise:
             parts.append(f"g{self.depth_noise:g}")
+        if self.depth is not None:
+            realistic = self.depth == "oracle" and self.oracle_noise == "realistic"
+            parts.append(f"d{self.depth}" + ("-realistic" if realistic else ""))
         return "-".join(parts)
 
     def describe(self) -> str:
         s = self.spec.resolved()
         what = "target" if s.task == "follow" else "obstacles"
         noise = f" gamma={self.depth_noise:g}" if self.depth_noise else ""
-        return f"{self.method} {s.task} {s.env} K={s.objects} {what} {s.speed:g} m/s r={s.radius:g}{noise}"
+        chain = f" depth={self.depth}" if self.depth is not None else ""
+        if self.depth == "oracle" and self.oracle_noise == "realistic":
+            chain += "-realistic"
+        return f"{self.method} {s.task} {s.env} K={s.objects} {what} {s.speed:g} m/s r={s.radius:g}{noise}{chain}"
 
 
 @dataclass
@@ -91,13 +102,14 @@ def single_thread():
 def run(setting: Setting, controller: Controller | None = None, *, duration: float | None = None) -> Run:
     """Run every trial of ``setting`` as one batch and compute the metrics (``duration`` overrides the spec's)."""
     spec = setting.spec if duration is None else TaskSpec(**{**asdict(setting.spec), "duration": duration})
-    setting = Setting(spec.resolved(), setting.method, setting.checkpoint, setting.trials, setting.seed,
-                      setting.depth_noise, setting.fast_policy)  # fmt: skip
+    setting = replace(setting, spec=spec.resolved())
     if not isinstance(setting.trials, int) or setting.trials < 1:
         raise Fly360Error(f"trials must be a positive integer, got {setting.trials!r}")
     if controller is None:
         controller = make_controller(setting.method, setting.checkpoint, depth_noise=setting.depth_noise,
-                                     seed=setting.seed, fast=setting.fast_policy)  # fmt: skip
+                                     seed=setting.seed, fast=setting.fast_policy, depth=setting.depth,
+                                     depth_checkpoint=setting.depth_checkpoint, depth_height=setting.depth_height,
+                                     oracle_noise=setting.oracle_noise)  # fmt: skip
     start = time.perf_counter()
     with torch.no_grad(), single_thread():
         batch = TaskBatch(setting.spec, setting.trials, setting.seed)
@@ -140,6 +152,10 @@ def save(result: Run, out: str | Path) -> Path:
             "trials": s.trials,
             "depth_noise": s.depth_noise,
             "fast_policy": s.fast_policy,
+            "depth": s.depth,
+            "depth_checkpoint": s.depth_checkpoint,
+            "depth_height": s.depth_height,
+            "oracle_noise": s.oracle_noise if s.depth == "oracle" else None,
             "reference": s.method in REFERENCES,
             **b.spec.to_dict(),
             "max_speed": b.spec.max_speed,

@@ -73,11 +73,13 @@ def find_checkpoints(root: str | Path | None) -> dict[str, str]:
 
 def run_suite(name: str, out: str | Path, *, checkpoints: str | Path | None = None, methods: list[str] | None = None,
               trials: int = 10, seed: int = 0, duration: float | None = None, fast_policy: bool = True,
-              log: Callable[[str], None] = print) -> dict:  # fmt: skip
+              log: Callable[[str], None] = print, depth: str | None = None, depth_checkpoint: str | None = None,
+              depth_height: int | None = None, oracle_noise: str = "gaussian") -> dict:  # fmt: skip
     """Run suite ``name`` for the checkpoints under ``checkpoints`` and the references (or only ``methods``).
 
     Writes ``OUT/<method>/<setting>/`` run directories, ``OUT/suite.json`` (every summary) and
     ``OUT/tables.md`` (our figures beside the paper's). Depth-blind references run only at gamma 0.
+    ``depth``: learned methods run the full RGB chain with that depth backend (references never see depth).
     """
     if name not in SUITES:
         raise Fly360Error(f"unknown suite {name!r} (one of {', '.join(SUITES)})")
@@ -87,12 +89,15 @@ def run_suite(name: str, out: str | Path, *, checkpoints: str | Path | None = No
         if m not in found and m not in REFERENCES:
             raise Fly360Error(f"method {m!r} has no checkpoint under {checkpoints} (found: {', '.join(found) or '-'})")
     out = Path(out)
+    chain = {"depth": depth, "depth_checkpoint": depth_checkpoint, "depth_height": depth_height,
+             "oracle_noise": oracle_noise}  # fmt: skip
     rows, start = [], time.perf_counter()
     for method in wanted:
         for entry in SUITES[name]():
             if method in REFERENCES and entry.depth_noise > 0:
                 continue
-            setting = Setting(entry.spec, method, found.get(method), trials, seed, entry.depth_noise, fast_policy)
+            setting = Setting(entry.spec, method, found.get(method), trials, seed, entry.depth_noise, fast_policy,
+                              **({} if method in REFERENCES else chain))  # fmt: skip
             result: Run = run(setting, duration=duration)
             save(result, out / method / setting.label())
             log(result.line())
@@ -100,6 +105,7 @@ def run_suite(name: str, out: str | Path, *, checkpoints: str | Path | None = No
                          "spec": result.batch.spec.to_dict(), "summary": result.summary,
                          "wall_s": round(result.wall_s, 3)})  # fmt: skip
     doc = {"suite": name, "trials": trials, "seed": seed, "duration": duration, "methods": wanted, "runs": rows,
+           "depth": depth, "depth_checkpoint": depth_checkpoint,
            "wall_s": round(time.perf_counter() - start, 3)}  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
     (out / "suite.json").write_text(json.dumps(doc, indent=1))
