@@ -79,20 +79,36 @@ class PolicyController:
         if self.hidden is not None:
             self.hidden = tuple(h.detach() for h in self.hidden)
 
+    @property
+    def wants_rgb(self) -> bool:
+        """The policy takes the colour image (``InputSpec.modality == "rgb"``) instead of depth."""
+        return self.policy.spec.modality == "rgb"
+
     def perceive(self, situation: Situation) -> Tensor:
-        """Metric depth ``(B, V, H, W)`` of the policy's rig at the drone's current pose."""
+        """The policy's camera input at the drone's current pose: metric depth ``(B, V, H, W)``, or for an
+        RGB-input policy the colour image ``(B, 3 V, H, W)`` in [0, 1] (its rendered depth goes to
+        ``last_depth``)."""
         position, rotation = camera_pose(situation.state)
         s = self.settings
-        return render(situation.scenes, self.rig, position, rotation, s.max_range, backend=s.backend).depth
+        out = render(situation.scenes, self.rig, position, rotation, s.max_range, rgb=self.wants_rgb, backend=s.backend)
+        if not self.wants_rgb:
+            return out.depth
+        self.last_depth = out.depth
+        b, v, h, w, _ = out.rgb.shape
+        return out.rgb.permute(0, 1, 4, 2, 3).reshape(b, 3 * v, h, w)
 
     def act(self, situation: Situation, depth: Tensor | None = None) -> tuple[Tensor, Tensor]:
-        """One decision; ``depth`` (metres) may come from another source (perception backend, real camera)."""
+        """One decision; ``depth`` (metres) may come from another source (perception backend, real camera).
+        For an RGB-input policy ``depth`` is the ``(B, 3, H, W)`` colour image instead (fed as it is)."""
         if self.hidden is None:
             self.reset(situation.state.batch_size)
         depth = self.perceive(situation) if depth is None else depth
-        self.last_depth = depth.detach()
         p = next(self.policy.parameters())
-        x = encode_depth(depth.to(p.device, p.dtype), self.settings.depth_noise, self.generator)
+        if self.wants_rgb:
+            x = depth.to(p.device, p.dtype)
+        else:
+            self.last_depth = depth.detach()
+            x = encode_depth(depth.to(p.device, p.dtype), self.settings.depth_noise, self.generator)
         obs = situation.observation().to(p.device, p.dtype)
         if self.checkpoint and torch.is_grad_enabled():
             from torch.utils.checkpoint import checkpoint

@@ -39,15 +39,28 @@ def encode_depth(depth: Tensor, noise_std: float = 0.0, generator: torch.Generat
     return x
 
 
+MODALITIES = ("depth", "rgb")
+
+
 @dataclass(frozen=True)
 class InputSpec:
-    """The camera input a policy needs: rig name (``fly360.cameras.make_rig``), per-view size and FoV."""
+    """The camera input a policy needs: rig name (``fly360.cameras.make_rig``), per-view size and FoV.
+
+    ``modality``: ``"depth"`` (the default; the policy gets encoded metric depth, one channel per view) or
+    ``"rgb"`` (the policy gets the rendered colour image, ``(B, 3 * views, H, W)`` in [0, 1], and does its own
+    depth estimation, e.g. ``fly360-joint``).
+    """
 
     rig: str
     height: int
     width: int
     channels: int
     fov_deg: float | None = None
+    modality: str = "depth"
+
+    def __post_init__(self) -> None:
+        if self.modality not in MODALITIES:
+            raise Fly360Error(f"input modality must be one of {', '.join(MODALITIES)}, got {self.modality!r}")
 
     def make_rig(self) -> Rig:
         """The :class:`fly360.cameras.Rig` the simulator must render for this policy."""
@@ -55,10 +68,16 @@ class InputSpec:
 
     @property
     def depth_shape(self) -> tuple[int, int, int]:
+        """Per-sample input shape ``(C, H, W)`` (the name predates RGB input: for ``rgb`` C is 3 per view)."""
         return (self.channels, self.height, self.width)
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """Plain fields; ``modality`` only when not ``"depth"``, so checkpoints written before the field
+        existed still match the spec their network builds."""
+        d = asdict(self)
+        if d["modality"] == "depth":
+            del d["modality"]
+        return d
 
 
 class Policy(nn.Module):
@@ -112,8 +131,9 @@ class Policy(nn.Module):
     def _check_inputs(self, depth: Tensor, obs: Tensor) -> None:
         want = self.spec.depth_shape
         if depth.dim() != 4 or tuple(depth.shape[1:]) != want:
+            what = "RGB" if self.spec.modality == "rgb" else "depth"
             raise Fly360Error(
-                f"policy {self.name or type(self).__name__}: depth must be (B, {', '.join(map(str, want))}) "
+                f"policy {self.name or type(self).__name__}: {what} must be (B, {', '.join(map(str, want))}) "
                 f"for rig {self.spec.rig!r}, got {tuple(depth.shape)}"
             )
         if obs.dim() != 2 or obs.shape[1] != OBS_DIM or obs.shape[0] != depth.shape[0]:

@@ -3,6 +3,7 @@
 Each factory's keyword arguments are the overrides it accepts (recorded in checkpoints). Input sizes:
 
 * ``fly360`` / ``fly360-planar``: ERP 1x64x128 (the paper's table).
+* ``fly360-joint``: RGB ERP 3x64x128 through the panodepth network into ``fly360``.
 * ``zhang2025-cnn``: one forward 90-degree pinhole 48x64 image, max-pooled by 4 to 12x16 inside the network
   (the lineage renders 48x64 and pools to the nearest obstacle per 4x4 block), convs without padding.
 * ``vit-lstm`` / ``vit-fc``: forward 90-degree pinhole 60x90 (the paper resizes to it; we render it directly).
@@ -58,6 +59,27 @@ def fly360_planar(
     return ConvGRUPolicy(InputSpec("erp", height, width, 1), layers, hidden, padding, pool)
 
 
+def fly360_joint(
+    height: int = 64,
+    width: int = 128,
+    padding: Padding = "sphere",
+    hidden: int = 256,
+    pool: int = 1,
+    depth_channels: tuple[int, ...] = (16, 24, 32, 48, 64),
+    depth_init: str = "",
+    recompute: int = 1,
+) -> Policy:
+    """Joint depth-policy ablation: RGB ERP -> panodepth network -> Fly360 (see :mod:`fly360.policies.joint`).
+
+    ``depth_channels``: the depth U-Net's widths; ``depth_init``: a panodepth checkpoint directory (or
+    ``"shipped"`` for ``weights/panodepth``) to start the depth part from, ``""`` for random; ``recompute``:
+    1 recomputes the depth network's activations in the backward pass (memory), 0 stores them.
+    """
+    from fly360.policies.joint import build_joint  # lazy: fly360.perception imports this package
+
+    return build_joint(height, width, padding, hidden, pool, depth_channels, depth_init, recompute, FLY360_LAYERS)
+
+
 def zhang2025_cnn(
     height: int = 48,
     width: int = 64,
@@ -95,6 +117,7 @@ class Entry:
 REGISTRY: dict[str, Entry] = {
     "fly360": Entry(fly360, "Fly360 SphereConv-GRU on the 360-degree ERP panorama"),
     "fly360-planar": Entry(fly360_planar, "Fly360 with planar convs + circular longitude padding (ablation)"),
+    "fly360-joint": Entry(fly360_joint, "joint depth-policy ablation: RGB ERP -> panodepth -> Fly360, end to end"),
     "zhang2025-cnn": Entry(zhang2025_cnn, "forward-view ConvNet-GRU baseline (one 90-degree depth image)"),
     "vit-lstm": Entry(vit_lstm, "forward-view MixTransformer encoder + 3-layer LSTM"),
     "vit-fc": Entry(vit_fc, "forward-view MixTransformer encoder + MLP head (no memory)"),
