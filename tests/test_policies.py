@@ -18,6 +18,7 @@ RECURRENT = [n for n in NAMES if n != "vit-fc"]
 SMALL = {
     "fly360": {"height": 16, "width": 32},
     "fly360-planar": {"height": 16, "width": 32},
+    "fly360-joint": {"height": 16, "width": 32, "hidden": 32, "depth_channels": [8, 12, 16]},
     "zhang2025-cnn": {"height": 24, "width": 32, "pool": 2},
     "vit-lstm": {},  # smaller inputs shrink the reduced key map to one token (no gradient to q, k)
     "vit-fc": {},
@@ -32,14 +33,16 @@ def _inputs(model, batch, seed=0):
 
 
 def test_registry_holds_every_network_of_the_paper():
-    assert set(NAMES) == {"fly360", "fly360-planar", "zhang2025-cnn", "vit-lstm", "vit-fc", "cube6", "fisheye4"}
+    paper = {"fly360", "fly360-planar", "zhang2025-cnn", "vit-lstm", "vit-fc", "cube6", "fisheye4"}
+    assert set(NAMES) == paper | {"fly360-joint"}  # + the joint depth-policy ablation
 
 
 @pytest.mark.parametrize("name", NAMES)
 def test_shapes_and_declared_rig(name):
     model = build(name).eval()
     rig = model.spec.make_rig()
-    assert (rig.num_views, *rig.image_shape) == model.spec.depth_shape
+    per_view = 3 if model.spec.modality == "rgb" else 1
+    assert (rig.num_views * per_view, *rig.image_shape) == model.spec.depth_shape
     depth, obs = _inputs(model, 3)
     out, state = model(depth, obs, model.initial_state(3))
     assert out.shape == (3, 6) and torch.isfinite(out).all()
@@ -182,3 +185,18 @@ def test_pool_option_equals_the_network_on_the_max_pooled_image():
         a, _ = pooled(depth, obs)
         b, _ = small(torch.nn.functional.max_pool2d(depth, 2), obs)
     assert pooled.spec.depth_shape == (1, 32, 64) and torch.allclose(a, b, atol=1e-6)
+
+
+def test_untrained_encoder_passes_a_near_obstacle_through() -> None:
+    """At initialisation a 0.3 m sphere 1.5 m away must visibly change the visual embedding: with PyTorch's
+    default (shrinking) conv init it changed it by ~1% and training learnt to ignore the image."""
+    torch.manual_seed(0)
+    policy = build("fly360", height=64, width=128, pool=4, hidden=128)
+    lat = torch.linspace(90, -90, 64)[:, None].expand(64, 128)
+    ground = 1.5 / torch.sin(torch.deg2rad(-lat)).clamp_min(1e-3)  # flat ground 1.5 m below
+    depth = torch.where(lat < 0, ground.clamp_max(30.0), torch.full_like(ground, 30.0))[None, None]
+    near = depth.clone()
+    near[..., 28:36, 60:68] = 1.2  # ~23 degrees across, straight ahead
+    with torch.no_grad():
+        vis = policy.vis_proj(policy.encoder(policy.pool(encode_depth(torch.cat([depth, near])))))
+    assert (vis[1] - vis[0]).norm() > 0.05 * vis[0].norm()

@@ -87,6 +87,14 @@ class ConvGRUPolicy(Policy):
         self.head = nn.Linear(hidden, ACTION_DIM)
         with torch.no_grad():
             self.head.weight.mul_(0.01)
+        # He init for the encoder: PyTorch's default conv init shrinks activations ~0.6x per layer, so through
+        # six layers a sphere 1.5 m away changed the GRU input by ~1% and training learnt to ignore the image
+        # (it hovered by wandering about, whatever it saw). With variance-preserving init it changes it by ~10%.
+        for m in self.encoder.modules():
+            if isinstance(m, (nn.Conv2d, SphereConv2d)):
+                nn.init.kaiming_normal_(m.weight, a=NEG_SLOPE, nonlinearity="leaky_relu")
+                if m.bias is not None:
+                    nn.init.zeros_(m.bias)
 
     def state_shapes(self) -> tuple[tuple[int, ...], ...]:
         return ((self.hidden,),)

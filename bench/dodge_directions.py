@@ -1,0 +1,103 @@
+"""Does a policy dodge a sphere thrown at it from every direction alike? Hit rate per throw azimuth.
+
+    python bench/dodge_directions.py weights/fly360
+    python bench/dodge_directions.py runs/fly360/checkpoint/policy --speed 5 --reps 16
+
+A drone hovers at 1.5 m over open ground (no other obstacle), heading at a random yaw, simulator randomisation
+off. After one second of settling, one sphere of 0.3 m is thrown straight at it from ``--distance`` m, from an
+azimuth relative to the heading on a 30-degree grid (+-5 degrees jitter) and an elevation of 0-30 degrees,
+and flies on for twice that distance (the benchmark's launcher: 8 m to the aim point, 16 m in all).
+A throw is a hit when the centres come closer than 0.45 m (sphere + drone radius). A heading-independent
+policy has the same hit rate in every row; ``no-avoid`` (``--method no-avoid``) shows the rate of a drone that
+does not react. This diagnostic found the encoder-init problem documented in docs/training.md. Ends with one
+JSON line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import torch
+
+from fly360.control import GoalTracker, PolicyController, RenderSettings, Situation
+from fly360.policies import load
+from fly360.scene.primitives import Scene, SceneBatch
+from fly360.sim import SimConfig, reset, step
+from fly360.sim.obstacles import add_spheres, set_spheres
+
+DT = 1.0 / 15.0
+HIT = 0.45  # m, sphere radius 0.3 + drone radius 0.15
+
+
+def throws(reps: int, seed: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Grid azimuths (deg) and per-throw azimuth, elevation (rad, relative to heading) and heading yaw."""
+    grid = torch.arange(0.0, 360.0, 30.0)
+    g = torch.Generator().manual_seed(seed)
+    n = len(grid) * reps
+    az = torch.deg2rad(grid.repeat_interleave(reps) + 10.0 * (torch.rand(n, generator=g) - 0.5))
+    el = torch.deg2rad(30.0 * torch.rand(n, generator=g))
+    yaw = 2.0 * math.pi * torch.rand(n, generator=g)
+    return grid, az, el, yaw
+
+
+def fly(controller, reps: int, speed: float, distance: float, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-azimuth hit rate and mean closest approach (m)."""
+    grid, az, el, yaw = throws(reps, seed)
+    n = len(az)
+    cfg = SimConfig(yaw_mode="fixed", randomize=False)
+    p0 = torch.tensor([[0.0, 0.0, 1.5]]).repeat(n, 1)
+    state = reset(p0, cfg, yaw=yaw)
+    scenes, slots = add_spheres(SceneBatch.from_scenes([Scene()] * n), 1, 0.3)
+    a = az + yaw
+    d = torch.stack([torch.cos(el) * torch.cos(a), torch.cos(el) * torch.sin(a), torch.sin(el)], -1)
+    goal, max_speed, radius = p0.clone(), torch.full((n,), 2.0), torch.full((n,), 0.2)
+    controller.reset(n)
+    closest = torch.full((n,), math.inf)
+    steps = int(math.ceil(2.0 * distance / speed / DT))  # like the benchmark's launcher: flies 2x the distance
+    with torch.no_grad():
+        for _ in range(15):  # settle with the sphere parked far away
+            u, v_hat = controller.act(Situation(state, scenes, goal, max_speed, radius))
+            state = step(state, u, v_hat, None, DT, cfg)
+        # thrown from where the drone is now (it may have drifted while settling)
+        scenes = set_spheres(scenes, slots, center=(state.p + distance * d)[:, None], velocity=(-speed * d)[:, None])
+        for _ in range(steps):
+            u, v_hat = controller.act(Situation(state, scenes, goal, max_speed, radius))
+            state = step(state, u, v_hat, None, DT, cfg)
+            scenes = scenes.moved(DT)
+            centre = scenes.sphere_center[torch.arange(n), slots[:, 0]]
+            closest = torch.minimum(closest, (centre - state.p).norm(dim=-1))
+    hit = (closest < HIT).float().reshape(len(grid), reps)
+    return hit.mean(1), closest.reshape(len(grid), reps).mean(1)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("checkpoint", nargs="?", default=None, help="policy checkpoint directory")
+    ap.add_argument("--method", default=None, help="no-avoid: the blind reference instead of a checkpoint")
+    ap.add_argument("--reps", type=int, default=8, help="throws per azimuth")
+    ap.add_argument("--speed", type=float, default=2.5, help="sphere speed, m/s")
+    ap.add_argument("--distance", type=float, default=6.0, help="throw distance, m")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    if args.method == "no-avoid":
+        controller, label = GoalTracker(), "no-avoid"
+    elif args.checkpoint:
+        controller, label = PolicyController(load(args.checkpoint).eval(), RenderSettings()), args.checkpoint
+    else:
+        ap.error("give a checkpoint directory or --method no-avoid")
+    rate, closest = fly(controller, args.reps, args.speed, args.distance, args.seed)
+    grid = torch.arange(0.0, 360.0, 30.0)
+    print(f"{label}: one 0.3 m sphere at {args.speed} m/s from {args.distance} m, {args.reps} throws per azimuth")
+    for g, r, c in zip(grid.tolist(), rate.tolist(), closest.tolist(), strict=True):
+        print(f"  azimuth {g:5.0f} deg (0 = ahead, 90 = left): hit rate {r:4.2f}   mean closest approach {c:.2f} m")
+    summary = {"checkpoint": label, "speed": args.speed, "reps": args.reps, "hit_rate": round(float(rate.mean()), 3),
+               "hit_rate_by_azimuth": dict(zip([int(g) for g in grid.tolist()], [round(x, 3) for x in rate.tolist()],
+                                               strict=True))}  # fmt: skip
+    print(json.dumps(summary))
+
+
+if __name__ == "__main__":
+    main()
