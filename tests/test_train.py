@@ -96,6 +96,12 @@ def test_loss_context_matches_brute_force() -> None:
     vpred = float((vh - v)[c:].square().sum(-1).mean())
     assert float(terms["velocity_prediction"]) == pytest.approx(w.velocity_prediction * vpred, rel=1e-5)
     assert torch.allclose(causal_moving_average(v, 30), avg, atol=1e-5)
+    # without context the first step's jerk is measured from the hover command (zero acceleration)
+    whole = rollout_loss(velocity=v, target_velocity=tgt, clearance=d, approach_speed=vto, acceleration=acc,
+                         velocity_estimate=vh, dt=dt)  # fmt: skip
+    prev = torch.cat([torch.zeros(1, b, 3), acc[:-1]])
+    jerk0 = ((acc - prev) / dt[..., None]).square().sum(-1).mean()
+    assert float(whole["jerk"]) == pytest.approx(w.jerk * float(jerk0), rel=1e-5)
 
 
 # ----- episodes -----
@@ -228,6 +234,17 @@ def test_tiny_preset_runs_end_to_end_through_the_cli(tmp_path: Path, capsys) -> 
     assert main(["train", "--preset", "tiny", "--out", str(tmp_path / "x"), "--set", "nope=1"]) == 2
     err = capsys.readouterr().err
     assert "already holds a run" in err and "batch_size" in err and "no checkpoint" in err and "nope" in err
+    # shipping: the policy directory plus provenance; a run stopped early is refused unless asked
+    assert main(["ship", str(run), "--out", str(tmp_path / "weights" / "fly360")]) == 0
+    shipped = tmp_path / "weights" / "fly360"
+    info = json.loads((shipped / "training.json").read_text())
+    assert (info["method"], info["preset"], info["iterations"], info["yaw"]) == ("fly360", "tiny", 3, "fixed-random")
+    assert set(info["validation"]) >= {"val_success", "val_success_hover"}
+    assert torch.equal(load(shipped).state_dict()["head.weight"], policy.state_dict()["head.weight"])
+    short = tmp_path / "short"
+    assert main(["train", "--preset", "tiny", "--out", str(short), "--no-progress", "--stop-at", "1"]) == 0
+    assert main(["ship", str(short), "--out", str(tmp_path / "w2")]) == 2
+    assert "stopped at iteration 1 of 3" in capsys.readouterr().err
 
 
 def test_resume_reproduces_the_uninterrupted_run(tmp_path: Path) -> None:

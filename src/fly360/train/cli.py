@@ -85,6 +85,16 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_ship(args: argparse.Namespace) -> int:
+    from fly360.train.ship import ship_run
+
+    dest = ship_run(args.run, args.out, allow_unfinished=args.allow_unfinished)
+    info = json.loads((dest / "training.json").read_text())
+    done = f"{info['iterations']} iterations, {info['wall_clock_min']} min"
+    print(f"{dest}: {info['method']} ({info['yaw']} yaw), {done}")
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train a policy through the differentiable simulator")
     p.add_argument("--method", default=None, help="policy registry name (default fly360)")
@@ -102,3 +112,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     q = sub.add_parser("plot", help="write loss.png (learning curves) for a training run directory")
     q.add_argument("run", type=Path)
     q.set_defaults(func=cmd_plot)
+    s = sub.add_parser("ship", help="copy a finished run's policy and its provenance (training.json) to weights/")
+    s.add_argument("run", type=Path, help="training run directory")
+    s.add_argument("--out", type=Path, required=True, help="destination, e.g. weights/fly360")
+    s.add_argument("--allow-unfinished", action="store_true", help="ship a run that stopped before its schedule ended")
+    s.set_defaults(func=cmd_ship)

@@ -166,8 +166,15 @@ def _validate(c: TrainConfig) -> None:
 
 # Per-method network sizes of the CPU presets: (quick, tiny). The paper preset uses every factory's defaults.
 _SMALL_NETS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
-    "fly360": ({"height": 32, "width": 64, "pool": 2, "hidden": 128}, {"height": 16, "width": 32, "hidden": 32}),
-    "fly360-planar": ({"height": 32, "width": 64, "pool": 2, "hidden": 128}, {"height": 16, "width": 32, "hidden": 32}),
+    "fly360": ({"height": 64, "width": 128, "pool": 4, "hidden": 128}, {"height": 16, "width": 32, "hidden": 32}),
+    "fly360-planar": (
+        {"height": 64, "width": 128, "pool": 4, "hidden": 128},
+        {"height": 16, "width": 32, "hidden": 32},
+    ),
+    "fly360-joint": (
+        {"height": 64, "width": 128, "pool": 4, "hidden": 128},
+        {"height": 16, "width": 32, "hidden": 32, "depth_channels": [8, 12, 16]},
+    ),
     "zhang2025-cnn": ({"hidden": 128}, {"height": 24, "width": 32, "pool": 2, "hidden": 32}),
     "vit-lstm": ({}, {}),
     "vit-fc": ({}, {}),
@@ -188,8 +195,8 @@ def preset(name: str, method: str = "fly360", **changes: Any) -> TrainConfig:
         base.update(device="cuda", render_backend="torch", grad_checkpoint=True, val_every=100)
     elif name == "quick":
         base.update(
-            policy_overrides=quick_net, iterations=550, batch_size=16, rollout_steps=128, val_every=50,
-            val_batch=16, val_steps=225, checkpoint_minutes=3.0, threads=1,
+            policy_overrides=quick_net, iterations=800, batch_size=16, rollout_steps=128, val_every=50,
+            val_batch=16, val_steps=225, checkpoint_minutes=3.0, threads=1, episode_mix=(0.7, 0.15, 0.15),
         )  # fmt: skip
     else:
         base.update(

@@ -76,12 +76,10 @@ def rollout_loss(
     avoid = (F.relu(1.0 - clearance[c:]).square() * v_to).mean()
     collide = (F.softplus(-w.collide_sharpness * clearance[c:]) * v_to).mean()
     acc = acceleration[c:].square().sum(-1).mean()
-    first = max(c, 1)
-    if acceleration.shape[0] > first:
-        jerk_vec = (acceleration[first:] - acceleration[first - 1 : -1]) / dt[first:].unsqueeze(-1)
-        jerk = jerk_vec.square().sum(-1).mean()
-    else:
-        jerk = acceleration.new_zeros(())
+    # before the first step the drone commands hover (zero acceleration), so every step has a jerk and the
+    # windows of truncated back-propagation add up to exactly the whole rollout's mean
+    previous = torch.cat([torch.zeros_like(acceleration[:1]), acceleration[:-1]])
+    jerk = ((acceleration[c:] - previous[c:]) / dt[c:].unsqueeze(-1)).square().sum(-1).mean()
     vpred = (velocity_estimate[c:] - velocity[c:].detach()).square().sum(-1).mean()  # v is the target
     terms = {
         "tracking": w.tracking * tracking,

@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# Train the shipped weights: every method of the paper with the `quick` preset and seed 0, one after the other,
+# each resumed from its last checkpoint if its run directory exists. Finished runs are copied to weights/<name>.
+#   scripts/train-weights.sh                 # all of them
+#   scripts/train-weights.sh zhang2025-cnn   # only the named ones
+# Runs land in runs/<name> (log in runs/<name>.log); `fly360 plot runs/<name>` draws a run's curves.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+command -v fly360 >/dev/null || { echo "fly360 not found: activate the project's venv (. .venv/bin/activate)" >&2; exit 1; }
+
+# name  method  yaw   (multi-view inputs train with fixed random yaw, forward-view baselines with free yaw)
+RUNS="fly360 fly360 fixed-random
+zhang2025-cnn zhang2025-cnn free
+fly360-free-yaw fly360 free
+fly360-planar fly360-planar fixed-random
+cube6 cube6 fixed-random
+fisheye4 fisheye4 fixed-random
+vit-lstm vit-lstm free
+fly360-joint fly360-joint fixed-random"
+
+want=" $* "
+while read -r name method yaw; do
+  if [[ $# -gt 0 && "$want" != *" $name "* ]]; then continue; fi
+  run="runs/$name"
+  if [[ -f "$run/checkpoint/trainer.json" ]]; then
+    fly360 train --out "$run" --resume >>"runs/$name.log" 2>&1
+  else
+    fly360 train --method "$method" --preset quick --yaw "$yaw" --seed 0 --out "$run" >>"runs/$name.log" 2>&1
+  fi
+  mkdir -p weights
+  fly360 ship "$run" --out "weights/$name"
+  echo "$(date -u +%FT%TZ) $name done -> weights/$name"
+done <<<"$RUNS"
