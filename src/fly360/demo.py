@@ -2,8 +2,9 @@
 
 It generates a park world and renders a panorama (RGB and the policy's 64x128 metric depth) from a free
 spawn point, then flies the benchmark's easiest hover setting (3 spheres of 0.3 m thrown at 2.5 m/s) with
-every method that needs no training (``no-avoid``, ``oracle``) and every shipped checkpoint under
-``weights/`` that it finds, printing one SR/CT line each and saving a trajectory plot per method.
+the references that need no training (``no-avoid``, ``oracle``) and the shipped ``fly360`` and
+``zhang2025-cnn`` checkpoints under ``weights/``, printing one SR/CT line each, and writes a trajectory plot
+per method, an SR/CT comparison plot and a video of the two policies flying the same trial.
 """
 
 from __future__ import annotations
@@ -71,26 +72,66 @@ def run_demo(out: Path, *, env: str = "park", seed: int = 0, height: int = 256, 
 
 
 def run_hover_demo(out: Path, *, trials: int, duration: float, seed: int, weights: Path) -> dict[str, Path]:
-    """Hover in the park with the references and any shipped checkpoints; returns the plot per method."""
+    """Hover in the park with the references and the shipped checkpoints (``fly360`` beside ``zhang2025-cnn``).
+
+    Writes each method's run and trajectory plot, ``hover-comparison.png`` (SR and CT per method) and
+    ``hover-side-by-side.mp4`` (trial 0 flown by the shipped policies, or by ``no-avoid`` where one is missing).
+    Returns the paths written."""
     from fly360.bench import Setting, run, save
-    from fly360.bench.replay import plot_run
+    from fly360.bench.replay import plot_run, replay_side_by_side
     from fly360.tasks import TaskSpec
 
     methods: list[tuple[str, str | None]] = [("no-avoid", None), ("oracle", None)]
-    for name in ("fly360", "zhang2025-cnn"):
+    for name in SHIPPED:
         if (weights / name / "config.json").is_file():
             methods.append((name, str(weights / name)))
+        else:
+            print(f"  (no shipped {name} checkpoint under {weights}: skipped)")
     spec = TaskSpec("hover", env="park", objects=3, speed=2.5, duration=duration)
-    plots = {}
+    title = f"hover, park, 3 spheres of 0.3 m at 2.5 m/s, {trials} trials of {duration:g} s"
+    paths: dict[str, Path] = {}
+    summaries: dict[str, dict] = {}
     for method, checkpoint in methods:
         result = run(Setting(spec, method, checkpoint, trials=trials, seed=seed))
         run_dir = out / f"hover-{method}"
         save(result, run_dir)
-        plots[method] = plot_run(run_dir, out / f"hover-{method}.png")
+        paths[method] = plot_run(run_dir, out / f"hover-{method}.png")
+        summaries[method] = result.summary
         print(result.line())
-    for method, path in plots.items():
-        print(f"  trajectories {method:14s} {path}")
-    return plots
+    paths["comparison"] = _comparison_plot(summaries, out / "hover-comparison.png", title)
+    learned = [m for m, c in methods if c is not None]
+    shown = (learned + ["no-avoid"])[:2] if len(learned) < 2 else learned[:2]
+    paths["video"] = replay_side_by_side([out / f"hover-{m}" for m in shown], 0, out / "hover-side-by-side.mp4",
+                                         stride=2)  # fmt: skip
+    for name, path in paths.items():
+        print(f"  {name:14s} {path}")
+    return paths
+
+
+SHIPPED = ("fly360", "zhang2025-cnn")  # the paper's method and its strongest forward-view baseline
+
+
+def _comparison_plot(summaries: dict[str, dict], path: Path, title: str) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(summaries)
+    fig, (ax_sr, ax_ct) = plt.subplots(1, 2, figsize=(9, 3.4))
+    colours = ["0.6", "0.3", "tab:blue", "tab:orange", "tab:green"][: len(names)]
+    ax_sr.bar(names, [100 * summaries[n]["sr"] for n in names], color=colours)
+    ax_sr.set_ylabel("success rate (%)")
+    ax_sr.set_ylim(0, 100)
+    ax_ct.bar(names, [summaries[n]["ct"] for n in names], color=colours)
+    ax_ct.set_ylabel("collision time per trial (s)")
+    for ax in (ax_sr, ax_ct):
+        ax.tick_params(axis="x", labelrotation=20)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -100,24 +100,68 @@ def plot_run(run_dir: str | Path, out: str | Path) -> Path:
     return out
 
 
+def _writer(out: Path, fps: float):
+    import imageio.v2 as imageio
+
+    if out.suffix.lower() not in (".mp4", ".gif"):
+        raise Fly360Error(f"{out}: video must end in .mp4 or .gif")
+    if out.suffix.lower() == ".mp4":
+        return imageio.get_writer(out, fps=fps, macro_block_size=1)
+    return imageio.get_writer(out, duration=1000.0 / fps, loop=0)
+
+
 def replay(run_dir: str | Path, episode: int, out: str | Path, *, stride: int = 1,
            max_frames: int | None = None) -> Path:  # fmt: skip
     """Write a video of trial ``episode``: ERP depth (left) and the top-down view (right)."""
-    import imageio.v2 as imageio
-    import matplotlib
+    out = Path(out)
+    frames = episode_frames(run_dir, episode, stride=stride, max_frames=max_frames)
+    writer = _writer(out, max(1.0, 15.0 / stride))
+    try:
+        for frame in frames:
+            writer.append_data(frame)
+    finally:
+        writer.close()
+    return out
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
+def replay_side_by_side(run_dirs: list[str | Path], episode: int, out: str | Path, *, stride: int = 1,
+                        max_frames: int | None = None) -> Path:  # fmt: skip
+    """One video of the same trial flown by several methods, their replays stacked top to bottom."""
+    out = Path(out)
+    streams = [episode_frames(d, episode, stride=stride, max_frames=max_frames) for d in run_dirs]
+    writer = _writer(out, max(1.0, 15.0 / stride))
+    try:
+        for frames in zip(*streams, strict=False):  # runs of one setting have the same number of steps
+            width = max(f.shape[1] for f in frames)
+            padded = [np.pad(f, ((0, 0), (0, width - f.shape[1]), (0, 0)), constant_values=255) for f in frames]
+            writer.append_data(np.concatenate(padded, 0))
+    finally:
+        writer.close()
+        for stream in streams:
+            stream.close()
+    return out
+
+
+def episode_frames(run_dir: str | Path, episode: int, *, stride: int = 1, max_frames: int | None = None):
+    """RGB frames ``(H, W, 3)`` uint8 of trial ``episode``'s replay: ERP depth (left), top-down view (right).
+
+    Checks its arguments at once (not at the first frame) and returns the frame generator."""
     doc, rec = _load(run_dir)
     n = len(doc["episodes"])
     if not 0 <= episode < n:
         raise Fly360Error(f"--episode must be in 0..{n - 1} for {run_dir}, got {episode}")
     if stride < 1:
         raise Fly360Error(f"--stride must be >= 1, got {stride}")
-    out = Path(out)
-    if out.suffix.lower() not in (".mp4", ".gif"):
-        raise Fly360Error(f"{out}: video must end in .mp4 or .gif")
+    return _frames(run_dir, doc, rec, episode, stride, max_frames)
+
+
+def _frames(run_dir: str | Path, doc: dict, rec: dict[str, np.ndarray], episode: int, stride: int,
+            max_frames: int | None):  # fmt: skip
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
     setting, layout = doc["setting"], doc["layouts"][episode]
     scene = _scene(run_dir, episode)
     k = rec["obstacles"].shape[2]
@@ -156,11 +200,6 @@ def replay(run_dir: str | Path, episode: int, out: str | Path, *, stride: int = 
     onset = hit & ~np.concatenate([[False], hit[:-1]])
     t = np.cumsum(rec["dt"][:, episode])
     ct = np.cumsum(rec["dt"][:, episode] * hit)
-    fps = max(1.0, 15.0 / stride)
-    if out.suffix.lower() == ".mp4":
-        writer = imageio.get_writer(out, fps=fps, macro_block_size=1)
-    else:
-        writer = imageio.get_writer(out, duration=1000.0 / fps, loop=0)
     head = f"{doc['setting']['label']} {doc['setting']['method']} trial {episode}"
     try:
         for i in frames:
@@ -187,8 +226,6 @@ def replay(run_dir: str | Path, episode: int, out: str | Path, *, stride: int = 
             fig.canvas.restore_region(background)
             for ax, artist in dynamic:
                 (ax or fig).draw_artist(artist)
-            writer.append_data(np.asarray(fig.canvas.buffer_rgba())[..., :3].copy())
+            yield np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
     finally:
-        writer.close()
         plt.close(fig)
-    return out
