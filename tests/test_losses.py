@@ -40,7 +40,8 @@ def test_terms_match_paper_formulas() -> None:
     assert math.isclose(terms["collide"].item(), 2.0 * float((softplus * v_to).mean()), rel_tol=1e-9)
     a = r["acceleration"]
     assert math.isclose(terms["acceleration"].item(), 0.01 * float((a**2).sum(-1).mean()), rel_tol=1e-12)
-    jerk = ((a[1:] - a[:-1]) * 15) ** 2
+    previous = torch.cat([torch.zeros_like(a[:1]), a[:-1]])  # the drone starts commanding hover (a = 0)
+    jerk = ((a - previous) * 15) ** 2
     assert math.isclose(terms["jerk"].item(), 0.001 * float(jerk.sum(-1).mean()), rel_tol=1e-12)
     vp = ((r["velocity_estimate"] - r["velocity"]) ** 2).sum(-1).mean()
     assert math.isclose(terms["velocity_prediction"].item(), 2.0 * float(vp), rel_tol=1e-12)
