@@ -178,6 +178,8 @@ def test_suite_finds_checkpoints_and_refuses_unknown_methods(tmp_path):
 
     save(build("fly360"), tmp_path / "fly360-free-yaw")
     (tmp_path / "notes").mkdir()
+    (tmp_path / "panodepth").mkdir()  # a depth-network checkpoint shares the layout: not a method
+    (tmp_path / "panodepth" / "config.json").write_text('{"format": "fly360-panodepth"}')
     assert find_checkpoints(tmp_path) == {"fly360-free-yaw": str(tmp_path / "fly360-free-yaw")}
     with pytest.raises(Fly360Error, match="no checkpoint"):
         run_suite("paper", tmp_path / "out", checkpoints=tmp_path, methods=["cube6"])

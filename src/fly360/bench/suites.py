@@ -65,10 +65,19 @@ def find_checkpoints(root: str | Path | None) -> dict[str, str]:
     root = Path(root)
     if not root.is_dir():
         raise Fly360Error(f"--checkpoints {root}: not a directory")
-    found = {d.name: str(d) for d in sorted(root.iterdir()) if (d / "config.json").is_file()}
-    if (root / "config.json").is_file():
+    found = {d.name: str(d) for d in sorted(root.iterdir()) if _is_policy(d)}
+    if _is_policy(root):
         found[root.name] = str(root)
     return found
+
+
+def _is_policy(directory: Path) -> bool:
+    """A policy checkpoint, not another kind that shares the layout (e.g. ``weights/panodepth``)."""
+    path = directory / "config.json"
+    try:
+        return path.is_file() and json.loads(path.read_text()).get("format") == "fly360-policy"
+    except (OSError, json.JSONDecodeError, AttributeError):
+        return False
 
 
 def run_suite(name: str, out: str | Path, *, checkpoints: str | Path | None = None, methods: list[str] | None = None,
