@@ -5,7 +5,6 @@ Heavy backends are imported only when asked for, so ``oracle`` works with nothin
 
 from __future__ import annotations
 
-import importlib
 from pathlib import Path
 from typing import Any
 
@@ -35,14 +34,10 @@ def make_backend(
         path = None if checkpoint is None else Path(checkpoint)
         if path is not None and not path.exists():
             raise Fly360Error(f"panodepth checkpoint {path} does not exist; train one with `fly360 train-depth`")
-        try:
-            module = importlib.import_module("fly360.perception.panodepth")
-        except ModuleNotFoundError as exc:
-            if exc.name != "fly360.perception.panodepth":
-                raise
-            raise Fly360Error("the panodepth backend is not available in this installation") from None
-        # checkpoint None: the module's shipped weights (weights/panodepth), with its own clear error if absent
-        return module.load_backend(path, device=device, **options)
+        from fly360.perception.panodepth import load_backend
+
+        # checkpoint None: the shipped weights (weights/panodepth), with their own clear error if absent
+        return load_backend(path, device=device, **options)
     if name == "unik3d":
         from fly360.perception.unik3d import UniK3DBackend
 

@@ -1,0 +1,58 @@
+"""Merge benchmark suite runs made one method at a time and publish them under docs/results/.
+
+    python scripts/publish_results.py paper results/paper results/paper-weights --out docs/results/paper
+
+Each input folder is the ``--out`` of one ``fly360 bench --suite NAME`` call (its ``suite.json`` and the run
+directories ``<method>/<setting>/``). Writes ``OUT/tables.md`` (every method beside the paper's figures, via
+``fly360.bench.tables``), ``OUT/suite.json`` (the merged summaries) and ``OUT/<method>/<setting>.json`` (each
+run's ``results.json``: setting, seeds, summary, every episode's metrics). Later inputs win for a method
+that appears twice.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from pathlib import Path
+
+from fly360.bench.tables import write_tables
+
+
+def merge(suite: str, sources: list[Path]) -> tuple[dict, dict[tuple[str, str], Path]]:
+    rows: dict[tuple[str, str], dict] = {}
+    runs: dict[tuple[str, str], Path] = {}
+    meta: dict = {}
+    for src in sources:
+        doc = json.loads((src / "suite.json").read_text())
+        if doc["suite"] != suite:
+            raise SystemExit(f"{src}: a {doc['suite']!r} suite, not {suite!r}")
+        meta = {k: doc[k] for k in ("trials", "seed", "duration")}
+        for row in doc["runs"]:
+            key = (row["method"], row["label"])
+            rows[key] = row
+            runs[key] = src / row["method"] / row["label"] / "results.json"
+    methods = list(dict.fromkeys(method for method, _ in rows))
+    merged = {"suite": suite, **meta, "methods": methods, "runs": list(rows.values()), "depth": None,
+              "depth_checkpoint": None, "wall_s": sum(r["wall_s"] for r in rows.values())}  # fmt: skip
+    return merged, runs
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("suite", help="paper, robustness or obstacle-size")
+    ap.add_argument("sources", nargs="+", type=Path, help="folders written by fly360 bench --suite")
+    ap.add_argument("--out", type=Path, required=True)
+    args = ap.parse_args()
+    doc, runs = merge(args.suite, args.sources)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "suite.json").write_text(json.dumps(doc, indent=1) + "\n")
+    write_tables(doc, args.out / "tables.md")
+    for (method, label), path in runs.items():
+        (args.out / method).mkdir(exist_ok=True)
+        shutil.copyfile(path, args.out / method / f"{label}.json")
+    print(f"{len(runs)} runs of {', '.join(doc['methods'])} -> {args.out}/tables.md")
+
+
+if __name__ == "__main__":
+    main()
