@@ -47,6 +47,7 @@ from fly360.perception.panodepth import (
     load_network,
     save_network,
 )
+from fly360.train.checkpoint import replace_directory
 
 PRESETS = ("standard", "tiny")
 VALIDATION_SEED = 360_2026  # the fixed validation panoramas (``train`` worlds, a seed stream of their own)
@@ -228,16 +229,7 @@ class DepthTrainer:
         info = {"format": "fly360-panodepth-trainer", "iteration": self.iteration, "total": self.total,
                 "elapsed_s": self.elapsed, "last_val": self.last_val, "param_groups": sd["param_groups"]}  # fmt: skip
         (tmp / STATE_JSON).write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
-        if final.exists():
-            old = self.run_dir / f"{CHECKPOINT_DIR}.old"
-            if old.exists():
-                shutil.rmtree(old)
-            final.rename(old)
-            tmp.rename(final)
-            shutil.rmtree(old)
-        else:
-            tmp.rename(final)
-        return final
+        return replace_directory(tmp, final)
 
     def _load(self) -> None:
         ck = self.run_dir / CHECKPOINT_DIR

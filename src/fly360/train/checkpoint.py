@@ -41,8 +41,14 @@ def save_checkpoint(run_dir: Path, policy: Policy, optimizer: torch.optim.Optimi
     save_file(tensors, str(tmp / STATE_TENSORS))
     meta = {"format": "fly360-trainer", "format_version": 1, "param_groups": sd["param_groups"], **info}
     (tmp / STATE_JSON).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+    return replace_directory(tmp, final)
+
+
+def replace_directory(tmp: Path, final: Path) -> Path:
+    """Put the fully written directory ``tmp`` in place of ``final`` so a reader never sees a half-written one
+    (a killed run keeps the previous checkpoint, or the new one)."""
     if final.exists():
-        old = run_dir / f"{CHECKPOINT_DIR}.old"
+        old = final.with_name(f"{final.name}.old")
         if old.exists():
             shutil.rmtree(old)
         final.rename(old)
