@@ -18,6 +18,7 @@ from fly360.cli import main
 from fly360.control import PolicyController, RenderSettings
 from fly360.errors import Fly360Error
 from fly360.policies import REGISTRY, load
+from fly360.policies.base import OBS_DIM
 from fly360.sim import SimConfig, clearance
 from fly360.train.config import PRESETS, TrainConfig, preset
 from fly360.train.episodes import GOAL, HOVER, MOVING, sample_episodes
@@ -39,6 +40,29 @@ def test_every_preset_builds_every_method(name: str) -> None:
         cfg = preset(name, method)
         assert cfg.method == method and cfg.preset == name
         assert TrainConfig.from_dict(cfg.to_dict()) == cfg  # JSON round trip
+
+
+@pytest.mark.parametrize("name", ["quick", "tiny"])
+def test_cpu_preset_networks_take_their_rigs_images(name: str) -> None:
+    for method in REGISTRY:
+        policy = build_policy(preset(name, method))
+        out, _ = policy(torch.zeros(2, *policy.spec.depth_shape), torch.zeros(2, OBS_DIM))
+        assert out.shape[0] == 2 and torch.isfinite(out).all(), method
+
+
+def test_quick_multiview_inputs_match_fly360_angular_resolution() -> None:
+    """The quick preset pools every panoramic rig to about fly360's 11.25 degrees per network pixel."""
+
+    def degrees_per_pixel(method: str) -> float:
+        policy = build_policy(preset("quick", method))
+        spec, pool = policy.spec, policy.pool.kernel_size
+        fov = 360.0 if spec.rig == "erp" else spec.fov_deg
+        return fov / (spec.width // pool)
+
+    erp = degrees_per_pixel("fly360")
+    assert erp == pytest.approx(11.25)
+    for method in ("cube6", "fisheye4"):
+        assert degrees_per_pixel(method) == pytest.approx(erp, rel=0.2), method
 
 
 def test_paper_preset_is_the_papers() -> None:

@@ -20,6 +20,7 @@ from fly360.bench.methods import REFERENCES, make_controller
 from fly360.bench.metrics import episode_metrics, summarize
 from fly360.control import Controller
 from fly360.errors import Fly360Error
+from fly360.outputs import output_dir
 from fly360.scene.io import save_scene
 from fly360.sim import up_vector
 from fly360.tasks import TaskBatch, TaskSpec
@@ -134,10 +135,7 @@ def run(setting: Setting, controller: Controller | None = None, *, duration: flo
 def save(result: Run, out: str | Path) -> Path:
     """Write the run directory (``results.json``, ``episodes.npz``, ``scenes/``); returns ``results.json``."""
     out = Path(out)
-    try:
-        (out / "scenes").mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise Fly360Error(f"cannot create output folder {out} ({exc})") from None
+    output_dir(out / "scenes")
     b = result.batch
     for i, w in enumerate(b.worlds):
         save_scene(w, out / "scenes" / f"trial_{i:02d}.json")

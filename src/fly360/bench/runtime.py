@@ -9,7 +9,6 @@ encoded to bytes with pymavlink (body-frame velocity, FLU -> FRD). Medians and m
 
 from __future__ import annotations
 
-import json
 import math
 import statistics
 import time
@@ -23,6 +22,7 @@ from fly360.bench.protocol import Setting, run
 from fly360.cameras import dual_fisheye_rig
 from fly360.control import Controller, Situation
 from fly360.errors import Fly360Error
+from fly360.outputs import write_report
 from fly360.tasks import TaskSpec
 
 SCENARIOS = {  # the paper's two real-world scenarios, in the closest simulated settings
@@ -141,12 +141,5 @@ def runtime_table(doc: dict) -> str:
 
 
 def write_runtime(doc: dict, out: str | Path) -> Path:
-    out = Path(out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise Fly360Error(f"cannot create output folder {out} ({exc})") from None
-    (out / "runtime.md").write_text(runtime_table(doc))
-    path = out / "runtime.json"
-    path.write_text(json.dumps(doc, indent=1))
-    return path
+    """``OUT/runtime.md`` and ``OUT/runtime.json``; returns the JSON path."""
+    return write_report(out, "runtime", runtime_table(doc), doc)

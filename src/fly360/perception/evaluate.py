@@ -10,7 +10,6 @@ AbsRel ``mean |e - t| / t``, RMSE ``sqrt(mean (e - t)^2)`` in metres, and delta<
 
 from __future__ import annotations
 
-import json
 import math
 import statistics
 import time
@@ -21,6 +20,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from fly360 import outputs
 from fly360.cameras import erp_rig
 from fly360.errors import Fly360Error
 from fly360.geometry import rpy_deg_matrix
@@ -184,12 +184,4 @@ def markdown_table(doc: dict) -> str:
 
 def write_report(doc: dict, out: str | Path) -> Path:
     """``OUT/depth_eval.json`` and ``OUT/depth_eval.md``; returns the JSON path."""
-    out = Path(out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise Fly360Error(f"cannot create output folder {out} ({exc})") from None
-    (out / "depth_eval.md").write_text(markdown_table(doc))
-    path = out / "depth_eval.json"
-    path.write_text(json.dumps(doc, indent=1))
-    return path
+    return outputs.write_report(out, "depth_eval", markdown_table(doc), doc)

@@ -22,7 +22,6 @@ from a trained checkpoint (fine-tuning with a fresh schedule and data stream).
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 import json
 import math
@@ -47,7 +46,8 @@ from fly360.perception.panodepth import (
     load_network,
     save_network,
 )
-from fly360.train.checkpoint import replace_directory
+from fly360.train.checkpoint import check_resumable, replace_directory
+from fly360.train.runlog import LOG_NAME, RunLog, read_log
 
 PRESETS = ("standard", "tiny")
 VALIDATION_SEED = 360_2026  # the fixed validation panoramas (``train`` worlds, a seed stream of their own)
@@ -209,7 +209,8 @@ class DepthTrainer:
         if resume:
             if not path.is_file() or not ck.is_file():
                 raise Fly360Error(f"{self.run_dir}: no checkpoint to resume from (start it without --resume)")
-            check_compatible(DepthTrainConfig.from_dict(json.loads(path.read_text())), self.cfg, self.run_dir)
+            saved = DepthTrainConfig.from_dict(json.loads(path.read_text()))
+            check_resumable(saved.to_dict(), self.cfg.to_dict(), RESUMABLE_CHANGES, self.run_dir)
         elif ck.is_file():
             raise Fly360Error(f"{self.run_dir} already holds a run: pass --resume to continue it or pick another --out")
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -309,7 +310,7 @@ class DepthTrainer:
     def run(self, until: int | None = None, progress: bool = True) -> list[dict[str, Any]]:
         """Train to the end (or to iteration ``until``); checkpoint periodically and at the end."""
         cfg = self.cfg
-        log = RunLog(self.run_dir / "log.csv", self.iteration)
+        log = RunLog(self.run_dir, self.iteration, columns=COLUMNS)
         bar = None
         if progress:
             from tqdm import tqdm
@@ -355,39 +356,7 @@ class DepthTrainer:
         return rows
 
 
-def check_compatible(saved: DepthTrainConfig, new: DepthTrainConfig, run_dir: Path) -> None:
-    """Refuse to resume with options that change the schedule, the data or the network."""
-    a, b = saved.to_dict(), new.to_dict()
-    diff = [k for k in a if k not in RESUMABLE_CHANGES and a[k] != b.get(k)]
-    if diff:
-        detail = "; ".join(f"{k}: run has {a[k]!r}, now {b.get(k)!r}" for k in diff[:6])
-        raise Fly360Error(
-            f"cannot resume {run_dir} with different options ({detail}): resume with just --resume --out "
-            f"{run_dir} or start a new run with another --out"
-        )
-
-
-# ----- log and plot -----
-class RunLog:
-    """``log.csv``, one row per iteration; rows beyond ``start`` (from an interrupted run) are dropped."""
-
-    def __init__(self, path: Path, start: int) -> None:
-        self.path = path
-        rows = []
-        if path.is_file():
-            with path.open(newline="") as f:
-                rows = [r for r in csv.DictReader(f) if int(float(r["iteration"])) <= start]
-        with path.open("w", newline="") as f:
-            w = csv.DictWriter(f, COLUMNS)
-            w.writeheader()
-            w.writerows({k: r.get(k, "") for k in COLUMNS} for r in rows)
-
-    def write(self, row: dict[str, Any]) -> None:
-        with self.path.open("a", newline="") as f:
-            cells = {k: repr(v) if isinstance(v, float) else v for k, v in row.items()}
-            csv.DictWriter(f, COLUMNS, extrasaction="ignore").writerow(cells)
-
-
+# ----- plot -----
 def plot_run(run_dir: str | Path) -> Path:
     """``loss.png``: training and validation loss (left), validation AbsRel and delta < 1.25 (right)."""
     import matplotlib
@@ -396,8 +365,7 @@ def plot_run(run_dir: str | Path) -> Path:
     import matplotlib.pyplot as plt
 
     run_dir = Path(run_dir)
-    with (run_dir / "log.csv").open(newline="") as f:
-        rows = list(csv.DictReader(f))
+    rows = read_log(run_dir / LOG_NAME)
 
     def col(name: str) -> tuple[np.ndarray, np.ndarray]:
         pts = [(float(r["iteration"]), float(r[name])) for r in rows if r.get(name) not in (None, "")]

@@ -8,7 +8,7 @@ Each factory's keyword arguments are the overrides it accepts (recorded in check
   (the lineage renders 48x64 and pools to the nearest obstacle per 4x4 block), convs without padding.
 * ``vit-lstm`` / ``vit-fc``: forward 90-degree pinhole 60x90 (the paper resizes to it; we render it directly).
 * ``cube6``: six 90-degree 64x64 faces; ``fisheye4``: four 64x64 equidistant 210-degree fisheyes; both stacked
-  as channels, zero "same" padding.
+  as channels, zero "same" padding. ``pool`` max-pools every view like ``fly360``'s (the CPU presets).
 """
 
 from __future__ import annotations
@@ -100,12 +100,14 @@ def vit_fc(height: int = 60, width: int = 90, fov_deg: float = 90.0) -> Policy:
     return ViTPolicy(InputSpec("pinhole", height, width, 1, fov_deg), head="fc")
 
 
-def cube6(size: int = 64, padding: Padding = "zeros", hidden: int = 384) -> Policy:
-    return ConvGRUPolicy(InputSpec("cube", size, size, 6, 90.0), MULTIVIEW_LAYERS, hidden, padding)
+def cube6(size: int = 64, padding: Padding = "zeros", hidden: int = 384, pool: int = 1) -> Policy:
+    return ConvGRUPolicy(InputSpec("cube", size, size, 6, 90.0), MULTIVIEW_LAYERS, hidden, padding, pool)
 
 
-def fisheye4(size: int = 64, fov_deg: float = 210.0, padding: Padding = "zeros", hidden: int = 384) -> Policy:
-    return ConvGRUPolicy(InputSpec("fisheye4", size, size, 4, fov_deg), MULTIVIEW_LAYERS, hidden, padding)
+def fisheye4(
+    size: int = 64, fov_deg: float = 210.0, padding: Padding = "zeros", hidden: int = 384, pool: int = 1
+) -> Policy:
+    return ConvGRUPolicy(InputSpec("fisheye4", size, size, 4, fov_deg), MULTIVIEW_LAYERS, hidden, padding, pool)
 
 
 @dataclass(frozen=True)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -96,3 +97,15 @@ def load_checkpoint(run_dir: Path, policy: Policy, optimizer: torch.optim.Optimi
     if "rng.torch_cuda" in tensors and torch.cuda.is_available():
         torch.cuda.set_rng_state(tensors["rng.torch_cuda"])
     return meta
+
+
+def check_resumable(saved: dict[str, Any], new: dict[str, Any], resumable: Iterable[str], run_dir: Path) -> None:
+    """Refuse to resume ``run_dir`` with options (other than ``resumable`` ones) that differ from its own."""
+    allowed = set(resumable)
+    diff = [k for k in saved if k not in allowed and saved[k] != new.get(k)]
+    if diff:
+        detail = "; ".join(f"{k}: run has {saved[k]!r}, now {new.get(k)!r}" for k in diff[:6])
+        raise Fly360Error(
+            f"cannot resume {run_dir} with different options ({detail}): resume with the run's own options "
+            f"(just --resume --out {run_dir}) or start a new run with another --out"
+        )

@@ -176,10 +176,14 @@ _SMALL_NETS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
         {"height": 16, "width": 32, "hidden": 32, "depth_channels": [8, 12, 16]},
     ),
     "zhang2025-cnn": ({"hidden": 128}, {"height": 24, "width": 32, "pool": 2, "hidden": 32}),
-    "vit-lstm": ({}, {}),
-    "vit-fc": ({}, {}),
-    "cube6": ({"size": 32, "hidden": 128}, {"size": 16, "hidden": 32}),
-    "fisheye4": ({"size": 32, "hidden": 128}, {"size": 16, "hidden": 32}),
+    # the ViT baselines see a 30x45 pinhole in the CPU presets (2 degrees per pixel; the paper's 60x90 costs
+    # 15-20 s per quick iteration here)
+    "vit-lstm": ({"height": 30, "width": 45}, {}),
+    "vit-fc": ({"height": 30, "width": 45}, {}),
+    # the multi-view rigs are pooled to about fly360's quick angular resolution (11.25 degrees per pixel):
+    # cube faces 90/8 = 11.25, fisheyes 210/16 = 13.1
+    "cube6": ({"size": 32, "pool": 4, "hidden": 128}, {"size": 16, "hidden": 32}),
+    "fisheye4": ({"size": 32, "pool": 2, "hidden": 128}, {"size": 16, "hidden": 32}),
 }
 
 

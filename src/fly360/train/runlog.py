@@ -24,19 +24,22 @@ COLUMNS = (
 class RunLog:
     """Appends one CSV row per iteration (rows after ``start`` from an interrupted run are dropped first)."""
 
-    def __init__(self, run_dir: Path, start: int, tensorboard: bool = False) -> None:
-        self.path = run_dir / LOG_NAME
+    def __init__(
+        self, run_dir: Path, start: int, tensorboard: bool = False, columns: tuple[str, ...] = COLUMNS
+    ) -> None:
+        self.path, self.columns = run_dir / LOG_NAME, columns
         rows = read_log(self.path) if self.path.is_file() else []
         rows = [r for r in rows if int(float(r["iteration"])) <= start]
         with self.path.open("w", newline="") as f:
-            w = csv.DictWriter(f, COLUMNS)
+            w = csv.DictWriter(f, columns)
             w.writeheader()
-            w.writerows({k: r.get(k, "") for k in COLUMNS} for r in rows)
+            w.writerows({k: r.get(k, "") for k in columns} for r in rows)
         self.tb = _tensorboard(run_dir / "tb") if tensorboard else None
 
     def write(self, row: dict[str, Any]) -> None:
         with self.path.open("a", newline="") as f:
-            csv.DictWriter(f, COLUMNS, extrasaction="ignore").writerow({k: _fmt(row.get(k, "")) for k in COLUMNS})
+            cells = {k: _fmt(row.get(k, "")) for k in self.columns}
+            csv.DictWriter(f, self.columns, extrasaction="ignore").writerow(cells)
         if self.tb is not None:
             for k, v in row.items():
                 if k != "iteration" and isinstance(v, int | float) and math.isfinite(v):

@@ -26,7 +26,7 @@ from fly360.control import PolicyController, RenderSettings
 from fly360.errors import Fly360Error
 from fly360.policies import Policy, build
 from fly360.sim import SimConfig
-from fly360.train.checkpoint import has_checkpoint, load_checkpoint, save_checkpoint
+from fly360.train.checkpoint import check_resumable, has_checkpoint, load_checkpoint, save_checkpoint
 from fly360.train.config import TrainConfig
 from fly360.train.episodes import GOAL, HOVER, sample_episodes, to_device
 from fly360.train.rollout import RolloutResult, run_rollout
@@ -117,7 +117,8 @@ class Trainer:
         if resume:
             if not path.is_file() or not has_checkpoint(self.run_dir):
                 raise Fly360Error(f"{self.run_dir}: no checkpoint to resume from (start it without --resume)")
-            check_compatible(TrainConfig.from_dict(json.loads(path.read_text())), self.cfg, self.run_dir)
+            saved = TrainConfig.from_dict(json.loads(path.read_text()))
+            check_resumable(saved.to_dict(), self.cfg.to_dict(), RESUMABLE_CHANGES, self.run_dir)
         elif has_checkpoint(self.run_dir):
             raise Fly360Error(f"{self.run_dir} already holds a run: pass --resume to continue it or pick another --out")
         if self.rank == 0:
@@ -264,15 +265,3 @@ def _postfix(row: dict[str, Any], val: dict[str, float]) -> str:
     if val:
         parts.append(f"val-ok {val['val_success']:.2f} (hover {val['val_success_hover']:.2f})")
     return " ".join(parts)
-
-
-def check_compatible(saved: TrainConfig, new: TrainConfig, run_dir: Path) -> None:
-    """Refuse to resume a run with options that change its schedule, episodes or network."""
-    a, b = saved.to_dict(), new.to_dict()
-    diff = [k for k in a if k not in RESUMABLE_CHANGES and a[k] != b.get(k)]
-    if diff:
-        detail = "; ".join(f"{k}: run has {a[k]!r}, now {b.get(k)!r}" for k in diff[:6])
-        raise Fly360Error(
-            f"cannot resume {run_dir} with different options ({detail}): resume with the run's own options "
-            f"(just --resume --out {run_dir}) or start a new run with another --out"
-        )
