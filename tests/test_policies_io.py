@@ -114,7 +114,7 @@ def test_missing_files_and_bad_json_are_refused(ckpt, tmp_path):
     with pytest.raises(Fly360Error, match="invalid JSON"):
         load(path)
     (path / "config.json").write_text('{"weights": 1}')
-    with pytest.raises(Fly360Error, match="not a fly360 policy config"):
+    with pytest.raises(Fly360Error, match="not a fly360-policy config"):
         load(path)
     (path / "config.json").unlink()
     with pytest.raises(Fly360Error, match="missing config.json"):

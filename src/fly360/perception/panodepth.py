@@ -25,18 +25,17 @@ from typing import Any
 
 import torch
 import torch.nn.functional as F
-from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 from torch import Tensor, nn
 
-from fly360 import __version__
+from fly360 import __version__, checkpoint_files
 from fly360.errors import Fly360Error
 from fly360.perception.base import Panorama, check_rgb
 from fly360.policies.convgru import SphericalPad
 
 FORMAT = "fly360-panodepth"
 FORMAT_VERSION = 1
-WEIGHTS, CONFIG = "model.safetensors", "config.json"
+WEIGHTS, CONFIG = checkpoint_files.WEIGHTS, checkpoint_files.CONFIG
 DEFAULT_WEIGHTS = Path(__file__).resolve().parents[3] / "weights" / "panodepth"  # in a source checkout
 
 
@@ -220,49 +219,11 @@ def save_network(net: PanoDepthNet, path: str | Path, **meta: Any) -> Path:
 
 def read_config(path: str | Path) -> dict[str, Any]:
     """The validated ``config.json`` of a panodepth checkpoint directory."""
-    root = Path(path)
-    if not root.is_dir():
-        raise Fly360Error(
-            f"panodepth checkpoint {root}: not a directory (expected {WEIGHTS} and {CONFIG} inside; "
-            "train one with `fly360 train-depth --out DIR` or use the shipped weights/panodepth)"
-        )
-    cfg_path = root / CONFIG
-    if not cfg_path.is_file():
-        raise Fly360Error(f"panodepth checkpoint {root}: missing {CONFIG}")
-    try:
-        config = json.loads(cfg_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise Fly360Error(f"panodepth checkpoint {cfg_path}: invalid JSON ({exc})") from None
-    if not isinstance(config, dict) or config.get("format") != FORMAT:
-        found = config.get("format") if isinstance(config, dict) else None
-        hint = " (that is a policy checkpoint: give it to --checkpoint of a policy)" if found == "fly360-policy" else ""
-        raise Fly360Error(f"panodepth checkpoint {cfg_path}: field 'format' is {found!r}, not {FORMAT!r}{hint}")
-    if config.get("format_version") != FORMAT_VERSION:
-        raise Fly360Error(
-            f"panodepth checkpoint {cfg_path}: unsupported format_version {config.get('format_version')!r}"
-        )
+    hint = "train one with `fly360 train-depth --out DIR` or use the shipped weights/panodepth"
+    config = checkpoint_files.read_config(path, FORMAT, FORMAT_VERSION, "panodepth checkpoint", hint)
     if not isinstance(config.get("network"), dict):
-        raise Fly360Error(f"panodepth checkpoint {cfg_path}: field 'network' missing or not an object")
+        raise Fly360Error(f"panodepth checkpoint {Path(path) / CONFIG}: field 'network' missing or not an object")
     return config
-
-
-def check_state(expected: dict[str, Tensor], tensors: dict[str, Tensor], where: str) -> None:
-    """Refuse tensors whose names, shapes, dtypes or values do not fit ``expected`` (a state dict)."""
-    missing, unexpected = sorted(set(expected) - set(tensors)), sorted(set(tensors) - set(expected))
-    if missing or unexpected:
-        raise Fly360Error(
-            f"{where}: tensors do not match the network "
-            f"(missing: {', '.join(missing[:5]) or '-'}; unexpected: {', '.join(unexpected[:5]) or '-'})"
-        )
-    for key, ref in expected.items():
-        got = tensors[key]
-        if got.shape != ref.shape or got.dtype != ref.dtype:
-            raise Fly360Error(
-                f"{where}: tensor {key!r} is {got.dtype} {tuple(got.shape)}, the network needs "
-                f"{ref.dtype} {tuple(ref.shape)}"
-            )
-        if got.is_floating_point() and not bool(torch.isfinite(got).all()):
-            raise Fly360Error(f"{where}: tensor {key!r} holds NaN or inf")
 
 
 def load_network(path: str | Path) -> PanoDepthNet:
@@ -275,15 +236,7 @@ def load_network(path: str | Path) -> PanoDepthNet:
         raise Fly360Error(f"panodepth checkpoint {root / CONFIG}: bad network options ({exc})") from None
     except Fly360Error as exc:
         raise Fly360Error(f"panodepth checkpoint {root / CONFIG}: {exc}") from None
-    w_path = root / WEIGHTS
-    if not w_path.is_file():
-        raise Fly360Error(f"panodepth checkpoint {root}: missing {WEIGHTS}")
-    try:
-        tensors = load_file(str(w_path))
-    except (SafetensorError, OSError, ValueError, RuntimeError) as exc:
-        raise Fly360Error(f"panodepth checkpoint {w_path}: corrupt or truncated safetensors file ({exc})") from None
-    check_state(net.state_dict(), tensors, f"panodepth checkpoint {w_path}")
-    net.load_state_dict(tensors)
+    net.load_state_dict(checkpoint_files.read_weights(root, net.state_dict(), "panodepth checkpoint", "panodepth"))
     return net.eval()
 
 

@@ -12,17 +12,16 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 
-from fly360 import __version__
+from fly360 import __version__, checkpoint_files
 from fly360.errors import Fly360Error
 from fly360.policies.base import Policy
 from fly360.policies.registry import build
 
 FORMAT = "fly360-policy"
 FORMAT_VERSION = 1
-WEIGHTS, CONFIG = "model.safetensors", "config.json"
+WEIGHTS, CONFIG = checkpoint_files.WEIGHTS, checkpoint_files.CONFIG
 
 
 def save(model: Policy, path: str | Path, *, preset: str | None = None, seed: int | None = None, **meta: Any) -> Path:
@@ -55,19 +54,8 @@ def save(model: Policy, path: str | Path, *, preset: str | None = None, seed: in
 
 def read_config(path: str | Path) -> dict[str, Any]:
     """The parsed and validated ``config.json`` of a checkpoint directory."""
+    config = checkpoint_files.read_config(path, FORMAT, FORMAT_VERSION, "checkpoint")
     cfg_path = Path(path) / CONFIG
-    if not Path(path).is_dir():
-        raise Fly360Error(f"checkpoint {path}: not a directory (expected {WEIGHTS} and {CONFIG} inside)")
-    if not cfg_path.is_file():
-        raise Fly360Error(f"checkpoint {path}: missing {CONFIG}")
-    try:
-        config = json.loads(cfg_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise Fly360Error(f"checkpoint {cfg_path}: invalid JSON ({exc})") from None
-    if not isinstance(config, dict) or config.get("format") != FORMAT:
-        raise Fly360Error(f"checkpoint {cfg_path}: not a fly360 policy config (field 'format' must be {FORMAT!r})")
-    if config.get("format_version") != FORMAT_VERSION:
-        raise Fly360Error(f"checkpoint {cfg_path}: unsupported format_version {config.get('format_version')!r}")
     for key, kind in (("method", str), ("overrides", dict), ("input_spec", dict)):
         if not isinstance(config.get(key), kind):
             raise Fly360Error(f"checkpoint {cfg_path}: field {key!r} missing or not a {kind.__name__}")
@@ -77,7 +65,7 @@ def read_config(path: str | Path) -> dict[str, Any]:
 def load(path: str | Path, *, device: str | torch.device = "cpu") -> Policy:
     """Rebuild the network of a checkpoint directory and load its weights (model returned in eval mode)."""
     config = read_config(path)
-    cfg_path, w_path = Path(path) / CONFIG, Path(path) / WEIGHTS
+    cfg_path = Path(path) / CONFIG
     try:
         model = build(config["method"], **config["overrides"])
     except Fly360Error as exc:
@@ -87,29 +75,7 @@ def load(path: str | Path, *, device: str | torch.device = "cpu") -> Policy:
             f"checkpoint {cfg_path}: input_spec {config['input_spec']} does not match the network "
             f"{config['method']!r} builds ({model.spec.to_dict()})"
         )
-    if not w_path.is_file():
-        raise Fly360Error(f"checkpoint {path}: missing {WEIGHTS}")
-    try:
-        tensors = load_file(str(w_path))
-    except (SafetensorError, OSError, ValueError, RuntimeError) as exc:
-        raise Fly360Error(f"checkpoint {w_path}: corrupt or truncated safetensors file ({exc})") from None
-    expected = model.state_dict()
-    missing, unexpected = sorted(set(expected) - set(tensors)), sorted(set(tensors) - set(expected))
-    if missing or unexpected:
-        raise Fly360Error(
-            f"checkpoint {w_path}: tensors do not match network {config['method']!r}"
-            f" (missing: {', '.join(missing[:5]) or '-'}; unexpected: {', '.join(unexpected[:5]) or '-'})"
-        )
-    for key, ref in expected.items():
-        got = tensors[key]
-        if got.shape != ref.shape or got.dtype != ref.dtype:
-            raise Fly360Error(
-                f"checkpoint {w_path}: tensor {key!r} is {got.dtype} {tuple(got.shape)}, "
-                f"network {config['method']!r} needs {ref.dtype} {tuple(ref.shape)}"
-            )
-        if got.is_floating_point() and not bool(torch.isfinite(got).all()):
-            raise Fly360Error(f"checkpoint {w_path}: tensor {key!r} holds NaN or inf")
-    model.load_state_dict(tensors)
+    model.load_state_dict(checkpoint_files.read_weights(path, model.state_dict(), "checkpoint", config["method"]))
     if config.get("parameters") not in (None, model.num_parameters()):
         raise Fly360Error(f"checkpoint {cfg_path}: parameter count {config['parameters']} does not match the network")
     return model.to(device).eval()
