@@ -159,6 +159,27 @@ def test_episodes_kinds_goals_and_thrown_spheres() -> None:
     assert (launcher.throws == 1).all() and (launcher.next_launch > 10.0).all()
 
 
+def test_thrown_spheres_aimed_off_the_drone_pass_within_the_miss_range() -> None:
+    from fly360.sim import reset
+
+    seeds = [21, 22, 23, 24]
+    exact = sample_episodes(tiny(launch_count=(3, 3)), np.random.default_rng(5), seeds, kinds=[HOVER] * 4)
+    cfg = tiny(launch_count=(3, 3), launch_miss=(0.3, 0.6))
+    ep = sample_episodes(cfg, np.random.default_rng(5), seeds, kinds=[HOVER] * 4)
+    assert torch.equal(exact.launcher.directions, ep.launcher.directions)  # same stream, misses drawn after
+    assert not exact.launcher.miss.any()
+    state = reset(ep.start, SimConfig(randomize=False))
+    state = dataclasses.replace(state, t=torch.full((4,), 10.0))
+    scenes, _ = ep.launcher.update(ep.scenes, state)
+    idx = ep.launcher.slots[..., None].expand(-1, -1, 3)
+    c, v = scenes.sphere_center.gather(1, idx), scenes.sphere_velocity.gather(1, idx)
+    unit = v / torch.linalg.norm(v, dim=-1, keepdim=True)
+    passing = torch.linalg.norm(torch.linalg.cross(ep.start[:, None] - c, unit, dim=-1), dim=-1)
+    assert ((passing >= 0.3 - 1e-4) & (passing <= 0.6 + 1e-4)).all()
+    val = sample_episodes(cfg, np.random.default_rng(5), seeds, kinds=[HOVER] * 4, launch=(3, 2.5, 0.3))
+    assert not val.launcher.miss.any()  # validation throws aim like the benchmark's
+
+
 def test_batched_clearance_equals_per_step_calls() -> None:
     cfg = tiny()
     ep = sample_episodes(cfg, np.random.default_rng(1), [3, 4], kinds=[HOVER, HOVER], max_steps=10)

@@ -66,6 +66,9 @@ class TrainConfig:
     launch_radius: Range = (0.2, 0.5)  # m
     launch_distance: Range = (3.0, 6.0)  # start distance from the drone (m)
     launch_pause: Range = (0.0, 1.5)  # s between a sphere's pass and its next throw
+    # aim this far off the drone (m, perpendicular to the throw): a throw aimed dead at a hovering drone gives
+    # no sideways gradient (the pass is symmetric about the line), a near miss says which way is out
+    launch_miss: Range = (0.0, 0.0)
     # --- validation (fixed seeds, no gradient) ---
     val_every: int = 100  # iterations (0: never)
     val_batch: int = 32  # hover with thrown spheres, and goal flights (with the same spheres)

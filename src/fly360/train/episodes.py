@@ -2,7 +2,8 @@
 
 Each episode is one of three kinds: ``HOVER`` (hold the start point), ``GOAL`` (fly to a point 6-20 m away)
 and ``MOVING`` (follow a goal moving at constant velocity). Every episode also has 1-4 spheres that are
-thrown at the drone from random directions (intercept course), again and again after they fly past, on
+thrown at the drone from random directions (intercept course, optionally aimed a random distance off so that
+most throws are near misses whose gradient says which way is out), again and again after they fly past, on
 top of the static and moving clutter of the ``train`` world: the threat of the benchmark's hover task
 (K spheres of 0.3 m at 2.5 or 5 m/s) without ever using a benchmark world.
 
@@ -40,6 +41,7 @@ class Launcher:
     pause: Tensor  # (B, K) s between the end of a flight and the next throw
     next_launch: Tensor  # (B, K) time of the next throw (s since reset)
     directions: Tensor  # (S, B, K, 3) pre-drawn throw directions, used in turn
+    miss: Tensor  # (S, B, K, 3) pre-drawn aim offsets (perpendicular to the throw), used in turn
     throws: Tensor  # (B, K) number of throws so far
 
     def update(self, scenes: SceneBatch, state: DroneState) -> tuple[SceneBatch, Launcher]:
@@ -48,9 +50,9 @@ class Launcher:
         if not bool(due.any()):
             return scenes, self
         with torch.no_grad():
-            idx = self.throws.clamp_max(self.directions.shape[0] - 1)
-            dirs = self.directions.gather(0, idx[None, ..., None].expand(1, *idx.shape, 3))[0]
-            start, vel = launch_toward(state.p.detach(), dirs, self.speed, self.distance, state.v.detach())
+            idx = self.throws.clamp_max(self.directions.shape[0] - 1)[None, ..., None].expand(1, *self.throws.shape, 3)
+            dirs, miss = self.directions.gather(0, idx)[0], self.miss.gather(0, idx)[0]
+            start, vel = launch_toward(state.p.detach(), dirs, self.speed, self.distance, state.v.detach(), miss)
             scenes = set_spheres(scenes, self.slots, center=start, velocity=vel, where=due)
             flight = 2.0 * self.distance / self.speed  # past the drone and as far again
             nxt = torch.where(due, state.t[:, None] + flight + self.pause, self.next_launch)
@@ -141,9 +143,16 @@ def sample_episodes(
     seed_dirs = int(rng.integers(2**31))
     f32 = torch.float32
     scenes, slots = add_spheres(scenes, k_max, torch.as_tensor(radius, dtype=f32))  # parked far away, at rest
-    directions = random_directions(
-        (n_dirs, b, k_max), generator=torch.Generator().manual_seed(seed_dirs),
-    )  # fmt: skip
+    gen = torch.Generator().manual_seed(seed_dirs)
+    directions = random_directions((n_dirs, b, k_max), generator=gen)
+    miss_range = cfg.launch_miss if launch is None else (0.0, 0.0)  # validation aims like the benchmark
+    miss = torch.zeros(n_dirs, b, k_max, 3)
+    if miss_range[1] > 0:  # drawn after the directions: runs without misses keep their random stream
+        lo, hi = miss_range
+        size = lo + (hi - lo) * torch.rand((n_dirs, b, k_max), generator=gen)
+        side = torch.randn((n_dirs, b, k_max, 3), generator=gen)
+        side = side - (side * directions).sum(-1, keepdim=True) * directions  # perpendicular to the throw
+        miss = side / torch.linalg.norm(side, dim=-1, keepdim=True).clamp_min(1e-9) * size[..., None]
     launcher = Launcher(
         slots=slots,
         active=torch.as_tensor(np.arange(k_max)[None, :] < count[:, None]),
@@ -152,6 +161,7 @@ def sample_episodes(
         pause=torch.as_tensor(pause, dtype=f32),
         next_launch=torch.as_tensor(first, dtype=f32),
         directions=directions,
+        miss=miss,
         throws=torch.zeros(b, k_max, dtype=torch.long),
     )
 
