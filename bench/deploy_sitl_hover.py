@@ -2,9 +2,9 @@
 
     python bench/deploy_sitl_hover.py --checkpoint weights/fly360 --duration 30 --out docs/img/deploy-sitl-hover.png
 
-The same as ``fly360 sitl`` in one terminal and ``fly360 fly`` in another, but in one process (two threads),
-which keeps real time on a loaded machine where two separately scheduled processes may not. Writes the fly
-log next to the picture and ends with one JSON line (loop counts, the vehicle's stats, median latency per stage).
+The same as ``fly360 sitl`` in one terminal and ``fly360 fly`` in another, in one process
+(``fly360.deploy.loopback``). Writes the fly log next to the picture and ends with one JSON line (loop counts,
+the vehicle's stats, median latency per stage).
 """
 
 from __future__ import annotations
@@ -17,13 +17,10 @@ from pathlib import Path
 import torch
 
 from fly360.deploy.cli import load_policy
-from fly360.deploy.goals import HoverGoal, Yaw
-from fly360.deploy.log import FlyLog, plot_fly_log, read_fly_log
-from fly360.deploy.mavlink import MavlinkLink
-from fly360.deploy.perception import Perception
-from fly360.deploy.runtime import Decision, FlightLoop, FlyConfig
-from fly360.deploy.sitl import Sitl, SitlConfig
-from fly360.deploy.sources import open_source
+from fly360.deploy.log import plot_fly_log, read_fly_log
+from fly360.deploy.loopback import hover_in_sitl
+from fly360.deploy.runtime import FlyConfig
+from fly360.deploy.sitl import SitlConfig
 
 
 def main() -> None:
@@ -41,22 +38,9 @@ def main() -> None:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     log_path = out.with_suffix(".jsonl")
-    link = MavlinkLink("udpin:127.0.0.1:0")
-    sitl = Sitl(SitlConfig(scene=args.scene, seed=args.seed, port=link.local_port, frame_port=0,
-                           objects=args.objects, obstacle_speed=args.obstacle_speed, first_launch=(1.0, 3.0),
-                           log=str(out.with_suffix(".sitl.jsonl")))).start()  # fmt: skip
-    source = open_source(f"sitl:127.0.0.1:{sitl.frame_port}")
-    log = FlyLog(log_path)
-    perception = Perception("oracle", policy.spec.height, policy.spec.width)
-    config = FlyConfig(duration=args.duration)
-    loop = FlightLoop(link, source, perception, Decision(policy, 2.0, 0.2), HoverGoal(), Yaw("hold"), config, log)
-    try:
-        counts = loop.run()
-    finally:
-        log.close()
-        source.close()
-        link.close()
-        sitl.stop()
+    vehicle = SitlConfig(scene=args.scene, seed=args.seed, objects=args.objects, obstacle_speed=args.obstacle_speed,
+                         first_launch=(1.0, 3.0), log=str(out.with_suffix(".sitl.jsonl")))  # fmt: skip
+    counts, sitl = hover_in_sitl(policy, vehicle, FlyConfig(duration=args.duration), log_path)
     plot_fly_log(log_path, out)
     flown = [r for r in read_fly_log(log_path) if r["type"] == "cycle" and r["status"] == "fly"]
     latency = {k: statistics.median(r["latency_ms"][k] for r in flown) for k in ("perception", "decision", "control")}

@@ -18,14 +18,11 @@ import pytest
 import torch
 from pymavlink import mavutil
 
-from fly360.deploy.goals import HoverGoal, Yaw
-from fly360.deploy.log import FlyLog, plot_fly_log, read_fly_log
-from fly360.deploy.mavlink import MavlinkLink
-from fly360.deploy.perception import Perception
-from fly360.deploy.runtime import Decision, FlightLoop, FlyConfig
+from fly360.deploy.log import plot_fly_log, read_fly_log
+from fly360.deploy.loopback import hover_in_sitl
+from fly360.deploy.runtime import FlyConfig
 from fly360.deploy.safety import Deadlines
-from fly360.deploy.sitl import Sitl, SitlConfig
-from fly360.deploy.sources import open_source
+from fly360.deploy.sitl import SitlConfig
 from fly360.policies import build, load, save
 
 WEIGHTS = Path(__file__).resolve().parents[1] / "weights" / "fly360"
@@ -43,28 +40,10 @@ def policy(tmp_path_factory):
 def fly(policy, tmp_path, *, sitl_kw=None, fly_kw=None, during=None):
     """Run sitl + fly for ``fly_kw['duration']`` s; ``during(sitl, link)`` runs in a thread meanwhile."""
     torch.manual_seed(0)
-    link = MavlinkLink("udpin:127.0.0.1:0")
-    cfg = SitlConfig(port=link.local_port, frame_port=0, camera_size=64, **(sitl_kw or {}))
-    sitl = Sitl(cfg).start()
-    source = open_source(f"sitl:127.0.0.1:{sitl.frame_port}")
-    log = FlyLog(tmp_path / "fly.jsonl")
-    spec = policy.spec
     # Generous deadlines unless a test is about them: the shared CI cores must not trigger holds by themselves.
     fly_cfg = FlyConfig(**{"duration": 3.0, "deadlines": Deadlines(frame=1.0, state=1.0), **(fly_kw or {})})
-    loop = FlightLoop(link, source, Perception("oracle", spec.height, spec.width), Decision(policy, 2.0, 0.2),
-                      HoverGoal(), Yaw("hold"), fly_cfg, log)  # fmt: skip
-    helper = threading.Thread(target=during, args=(sitl, link, loop), daemon=True) if during else None
-    if helper:
-        helper.start()
-    try:
-        counts = loop.run()
-    finally:
-        log.close()
-        source.close()
-        link.close()
-        sitl.stop()
-        if helper:
-            helper.join(timeout=5)
+    sitl_cfg = SitlConfig(camera_size=64, **(sitl_kw or {}))
+    counts, sitl = hover_in_sitl(policy, sitl_cfg, fly_cfg, tmp_path / "fly.jsonl", during)
     return counts, read_fly_log(tmp_path / "fly.jsonl"), sitl
 
 
