@@ -100,6 +100,23 @@ def test_cli_suite_writes_tables_beside_the_paper(tmp_path):
     assert len(json.loads((tmp_path / "suite.json").read_text())["runs"]) == 7
 
 
+def test_claim_table_averages_each_tasks_settings_beside_the_papers_mean():
+    from fly360.bench.tables import claim_table
+
+    def run(task, successes, ct, speed):
+        return {"method": "fly360", "depth_noise": 0.0, "summary": {"successes": successes, "trials": 10, "ct": ct},
+                "spec": {"task": task, "env": "park", "objects": 3, "speed": speed, "radius": 0.3}}  # fmt: skip
+
+    table = claim_table({"runs": [run("hover", 4, 0.5, 2.5), run("hover", 1, 1.5, 5.0), run("film", 10, 0.0, 3.0)]})
+    row = next(r for r in table.splitlines() if r.startswith("| fly360 |"))
+    paper = read_paper("hover")
+    fly = [r for r in paper if r["method"] == "fly360"]
+    sr = sum(float(r["sr_success"]) for r in fly) / len(fly)
+    ct = sum(float(r["ct_s"]) for r in fly) / len(fly)
+    assert f"| 2.5 ({sr:.1f}) | 1.00 ({ct:.2f}) |" in row  # ours: (4 + 1) / 2 successes, (0.5 + 1.5) / 2 s
+    assert "| - (" in row and "| 10.0 (" in row  # no follow runs of ours; film 10/10
+
+
 def test_paper_table_layout_puts_our_cell_beside_the_papers():
     runs = [{"method": "fly360", "depth_noise": 0.0, "summary": {"successes": 4, "trials": 10, "ct": 0.5},
              "spec": {"task": "hover", "env": "park", "objects": 3, "speed": 2.5, "radius": 0.3}},

@@ -84,6 +84,33 @@ def task_table(doc: dict, task: str) -> str:
     return "\n".join(lines)
 
 
+def claim_table(doc: dict) -> str:
+    """Per method, the mean over each task's settings of SR (collision-free trials of 10) and CT: the paper's
+    claim in one table; the paper's own mean in brackets where it has the method."""
+    tasks = ("hover", "follow", "film")
+
+    def means(rows: list[tuple[float, float]]) -> tuple[float, float] | None:
+        return (sum(r[0] for r in rows) / len(rows), sum(r[1] for r in rows) / len(rows)) if rows else None
+
+    paper = {t: read_paper(t) for t in tasks}
+    methods = list(dict.fromkeys(r["method"] for r in doc["runs"]))
+    lines = ["| method | " + " | ".join(f"{t} SR | {t} CT (s)" for t in tasks) + " |", "|" + "---|" * 7]
+    for m in methods:
+        cells = []
+        for t in tasks:
+            ours = means([(10.0 * r["summary"]["successes"] / r["summary"]["trials"], r["summary"]["ct"])
+                          for r in doc["runs"] if r["method"] == m and r["spec"]["task"] == t
+                          and abs(r["depth_noise"]) < 1e-9])  # fmt: skip
+            theirs = means([(10.0 * float(r["sr_success"]) / float(r["sr_trials"]), float(r["ct_s"]))
+                            for r in paper[t] if r["method"] == PAPER_NAME.get(m, m)])  # fmt: skip
+            o_sr, o_ct = (f"{ours[0]:.1f}", f"{ours[1]:.2f}") if ours else ("-", "-")
+            if theirs:
+                o_sr, o_ct = f"{o_sr} ({theirs[0]:.1f})", f"{o_ct} ({theirs[1]:.2f})"
+            cells += [o_sr, o_ct]
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def robustness_table(doc: dict) -> str:
     paper = read_paper("robustness")
     settings = [("film", "forest", "Filming (Forest)"), ("hover", "park", "Hovering (Park)"),
@@ -147,6 +174,8 @@ def write_tables(doc: dict, path: str | Path) -> Path:
         for task, title in (("hover", "Hovering maintenance"), ("follow", "Dynamic target following"),
                             ("film", "Fixed-trajectory filming")):  # fmt: skip
             body += [f"## {title}", "", task_table(doc, task), ""]
+        body += ["## Task means (the paper's claim)", "", "Mean over each task's settings: SR out of 10, CT in s.",
+                 "", claim_table(doc), ""]  # fmt: skip
     elif doc["suite"] == "robustness":
         body = ["## Depth-noise robustness (paper figures are Fly360's)", "", robustness_table(doc), ""]
     else:
