@@ -12,8 +12,8 @@ from typing import Any
 
 import torch
 from safetensors import SafetensorError
-from safetensors.torch import load_file
-from torch import Tensor
+from safetensors.torch import load_file, save_file
+from torch import Tensor, nn
 
 from fly360.errors import Fly360Error
 
@@ -23,6 +23,20 @@ OTHER_FORMATS = {
     "fly360-policy": "that is a policy checkpoint: give it to --checkpoint of a policy",
     "fly360-panodepth": "that is a panodepth depth checkpoint: give it to --depth-checkpoint",
 }
+
+
+def write_checkpoint(path: str | Path, module: nn.Module, config: dict[str, Any], what: str) -> Path:
+    """Write ``module``'s weights and ``config`` (plain JSON values, with its ``format``) to the directory ``path``."""
+    out = Path(path)
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        text = json.dumps(config, indent=2, sort_keys=True, allow_nan=False)
+    except (TypeError, ValueError) as exc:
+        raise Fly360Error(f"{what} save: metadata must be plain JSON values: {exc}") from None
+    tensors = {k: v.detach().cpu().contiguous() for k, v in module.state_dict().items()}
+    save_file(tensors, str(out / WEIGHTS), metadata={"format": str(config["format"])})
+    (out / CONFIG).write_text(text + "\n")
+    return out
 
 
 def read_config(path: str | Path, fmt: str, version: int, what: str, not_dir_hint: str = "") -> dict[str, Any]:

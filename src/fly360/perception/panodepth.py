@@ -17,7 +17,6 @@ layout of :mod:`fly360.policies.checkpoint`; :func:`load_backend` refuses anythi
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
@@ -25,7 +24,6 @@ from typing import Any
 
 import torch
 import torch.nn.functional as F
-from safetensors.torch import save_file
 from torch import Tensor, nn
 
 from fly360 import __version__, checkpoint_files
@@ -197,9 +195,6 @@ class PanoDepthBackend:
 # ----- checkpoints -----
 def save_network(net: PanoDepthNet, path: str | Path, **meta: Any) -> Path:
     """Write ``net`` to the directory ``path`` (created): ``model.safetensors`` + ``config.json``."""
-    out = Path(path)
-    out.mkdir(parents=True, exist_ok=True)
-    tensors = {k: v.detach().cpu().contiguous() for k, v in net.state_dict().items()}
     config = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -208,13 +203,7 @@ def save_network(net: PanoDepthNet, path: str | Path, **meta: Any) -> Path:
         "package_version": __version__,
         "meta": meta,
     }
-    try:
-        text = json.dumps(config, indent=2, sort_keys=True, allow_nan=False)
-    except (TypeError, ValueError) as exc:
-        raise Fly360Error(f"panodepth save: metadata must be plain JSON values: {exc}") from None
-    save_file(tensors, str(out / WEIGHTS), metadata={"format": FORMAT})
-    (out / CONFIG).write_text(text + "\n")
-    return out
+    return checkpoint_files.write_checkpoint(path, net, config, "panodepth")
 
 
 def read_config(path: str | Path) -> dict[str, Any]:

@@ -7,12 +7,10 @@ input spec), naming the file and the offending entry.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors.torch import save_file
 
 from fly360 import __version__, checkpoint_files
 from fly360.errors import Fly360Error
@@ -28,9 +26,6 @@ def save(model: Policy, path: str | Path, *, preset: str | None = None, seed: in
     """Write ``model`` to the directory ``path`` (created); extra ``meta`` must be JSON-serialisable."""
     if not model.name:
         raise Fly360Error("save: the model was not built by fly360.policies.build (no registry name)")
-    out = Path(path)
-    out.mkdir(parents=True, exist_ok=True)
-    tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     config = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -43,13 +38,7 @@ def save(model: Policy, path: str | Path, *, preset: str | None = None, seed: in
         "seed": seed,
         "meta": meta,
     }
-    try:
-        text = json.dumps(config, indent=2, sort_keys=True, allow_nan=False)
-    except (TypeError, ValueError) as exc:
-        raise Fly360Error(f"save: checkpoint metadata must be plain JSON values: {exc}") from None
-    save_file(tensors, str(out / WEIGHTS), metadata={"format": FORMAT, "method": model.name})
-    (out / CONFIG).write_text(text + "\n")
-    return out
+    return checkpoint_files.write_checkpoint(path, model, config, "checkpoint")
 
 
 def read_config(path: str | Path) -> dict[str, Any]:
