@@ -42,8 +42,10 @@ def throws(reps: int, seed: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tens
     return grid, az, el, yaw
 
 
-def fly(controller, reps: int, speed: float, distance: float, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per-azimuth hit rate and mean closest approach (m)."""
+def fly(
+    controller, reps: int, speed: float, distance: float, seed: int
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Grid azimuths (deg), per-azimuth hit rate and mean closest approach (m)."""
     grid, az, el, yaw = throws(reps, seed)
     n = len(az)
     cfg = SimConfig(yaw_mode="fixed", randomize=False)
@@ -69,7 +71,7 @@ def fly(controller, reps: int, speed: float, distance: float, seed: int) -> tupl
             centre = scenes.sphere_center[torch.arange(n), slots[:, 0]]
             closest = torch.minimum(closest, (centre - state.p).norm(dim=-1))
     hit = (closest < HIT).float().reshape(len(grid), reps)
-    return hit.mean(1), closest.reshape(len(grid), reps).mean(1)
+    return grid, hit.mean(1), closest.reshape(len(grid), reps).mean(1)
 
 
 def main() -> None:
@@ -88,8 +90,7 @@ def main() -> None:
         controller, label = PolicyController(load(args.checkpoint).eval(), RenderSettings()), args.checkpoint
     else:
         ap.error("give a checkpoint directory or --method no-avoid")
-    rate, closest = fly(controller, args.reps, args.speed, args.distance, args.seed)
-    grid = torch.arange(0.0, 360.0, 30.0)
+    grid, rate, closest = fly(controller, args.reps, args.speed, args.distance, args.seed)
     print(f"{label}: one 0.3 m sphere at {args.speed} m/s from {args.distance} m, {args.reps} throws per azimuth")
     for g, r, c in zip(grid.tolist(), rate.tolist(), closest.tolist(), strict=True):
         print(f"  azimuth {g:5.0f} deg (0 = ahead, 90 = left): hit rate {r:4.2f}   mean closest approach {c:.2f} m")

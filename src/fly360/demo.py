@@ -100,7 +100,7 @@ def run_hover_demo(out: Path, *, trials: int, duration: float, seed: int, weight
         print(result.line())
     paths["comparison"] = _comparison_plot(summaries, out / "hover-comparison.png", title)
     learned = [m for m, c in methods if c is not None]
-    shown = (learned + ["no-avoid"])[:2] if len(learned) < 2 else learned[:2]
+    shown = (learned + ["no-avoid"])[:2]  # no-avoid stands in for a missing checkpoint
     paths["video"] = replay_side_by_side([out / f"hover-{m}" for m in shown], 0, out / "hover-side-by-side.mp4",
                                          stride=2)  # fmt: skip
     for name, path in paths.items():

@@ -15,6 +15,7 @@ from pathlib import Path
 from fly360.bench.methods import REFERENCES
 from fly360.bench.protocol import Run, Setting, run, save
 from fly360.errors import Fly360Error
+from fly360.policies.checkpoint import FORMAT as POLICY_FORMAT
 from fly360.tasks import TaskSpec
 
 GAMMAS = (0.0, 0.05, 0.1, 0.2)
@@ -75,7 +76,7 @@ def _is_policy(directory: Path) -> bool:
     """A policy checkpoint, not another kind that shares the layout (e.g. ``weights/panodepth``)."""
     path = directory / "config.json"
     try:
-        return path.is_file() and json.loads(path.read_text()).get("format") == "fly360-policy"
+        return path.is_file() and json.loads(path.read_text()).get("format") == POLICY_FORMAT
     except (OSError, json.JSONDecodeError, AttributeError):
         return False
 
