@@ -17,6 +17,7 @@ import shutil
 from pathlib import Path
 
 from fly360.bench.tables import write_tables
+from fly360.outputs import output_dir
 
 
 def merge(suite: str, sources: list[Path]) -> tuple[dict, dict[tuple[str, str], Path]]:
@@ -45,12 +46,11 @@ def main() -> None:
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args()
     doc, runs = merge(args.suite, args.sources)
-    args.out.mkdir(parents=True, exist_ok=True)
+    output_dir(args.out)
     (args.out / "suite.json").write_text(json.dumps(doc, indent=1) + "\n")
     write_tables(doc, args.out / "tables.md")
     for (method, label), path in runs.items():
-        (args.out / method).mkdir(exist_ok=True)
-        shutil.copyfile(path, args.out / method / f"{label}.json")
+        shutil.copyfile(path, output_dir(args.out / method) / f"{label}.json")
     print(f"{len(runs)} runs of {', '.join(doc['methods'])} -> {args.out}/tables.md")
 
 

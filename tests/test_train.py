@@ -20,6 +20,7 @@ from fly360.errors import Fly360Error
 from fly360.policies import REGISTRY, load
 from fly360.policies.base import OBS_DIM
 from fly360.sim import SimConfig, clearance
+from fly360.train.checkpoint import atomic_directory
 from fly360.train.config import PRESETS, TrainConfig, preset
 from fly360.train.episodes import GOAL, HOVER, MOVING, sample_episodes
 from fly360.train.losses import LossWeights, causal_moving_average, rollout_loss
@@ -290,6 +291,11 @@ def test_tiny_preset_runs_end_to_end_through_the_cli(tmp_path: Path, capsys) -> 
     assert main(["train", "--preset", "tiny", "--out", str(short), "--no-progress", "--stop-at", "1"]) == 0
     assert main(["ship", str(short), "--out", str(tmp_path / "w2")]) == 2
     assert "stopped at iteration 1 of 3" in capsys.readouterr().err
+    # several runs' validation curves in one picture
+    assert main(["plot", str(run), str(short), "--compare", str(tmp_path / "cmp.png")]) == 0
+    assert (tmp_path / "cmp.png").stat().st_size > 1000
+    assert main(["plot", str(run), str(short)]) == 2
+    assert "--compare" in capsys.readouterr().err
 
 
 def test_resume_reproduces_the_uninterrupted_run(tmp_path: Path) -> None:
@@ -307,6 +313,25 @@ def test_resume_reproduces_the_uninterrupted_run(tmp_path: Path) -> None:
     for pa, pb in zip(a.policy.parameters(), b.policy.parameters(), strict=True):
         assert torch.equal(pa, pb)
     assert [r["total"] for r in _rows(tmp_path / "a")] == [r["total"] for r in _rows(tmp_path / "b")]
+
+
+def test_atomic_directory_replaces_only_a_complete_write(tmp_path: Path) -> None:
+    final = tmp_path / "checkpoint"
+    final.mkdir()
+    (final / "old.txt").write_text("old")
+    (tmp_path / "checkpoint.tmp").mkdir()  # left by a killed writer
+    (tmp_path / "checkpoint.tmp" / "junk").write_text("junk")
+    with pytest.raises(RuntimeError), atomic_directory(final) as tmp:
+        tmp.mkdir()
+        (tmp / "new.txt").write_text("half")
+        raise RuntimeError("killed while writing")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint"]
+    assert [p.name for p in final.iterdir()] == ["old.txt"]
+    with atomic_directory(final) as tmp:
+        tmp.mkdir()
+        (tmp / "new.txt").write_text("new")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint"]
+    assert [p.name for p in final.iterdir()] == ["new.txt"]
 
 
 def _ddp_worker(rank: int, store: str, out: str) -> None:

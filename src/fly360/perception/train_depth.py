@@ -25,7 +25,6 @@ import argparse
 import dataclasses
 import json
 import math
-import shutil
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -46,7 +45,7 @@ from fly360.perception.panodepth import (
     load_network,
     save_network,
 )
-from fly360.train.checkpoint import check_resumable, replace_directory
+from fly360.train.checkpoint import atomic_directory, check_resumable
 from fly360.train.runlog import LOG_NAME, RunLog, read_log
 
 PRESETS = ("standard", "tiny")
@@ -217,20 +216,21 @@ class DepthTrainer:
         path.write_text(json.dumps(self.cfg.to_dict(), indent=2, sort_keys=True) + "\n")
 
     def save(self) -> Path:
-        final, tmp = self.run_dir / CHECKPOINT_DIR, self.run_dir / f"{CHECKPOINT_DIR}.tmp"
-        if tmp.exists():
-            shutil.rmtree(tmp)
-        save_network(self.net, tmp, iteration=self.iteration, seed=self.cfg.seed, preset=self.cfg.preset,
-                     validation=self.last_val, elapsed_s=round(self.elapsed, 1))  # fmt: skip
-        sd = self.optimizer.state_dict()
-        tensors = {f"opt.{i}.{k}": torch.as_tensor(v).detach().contiguous() for i, st in sd["state"].items()
-                   for k, v in st.items()}  # fmt: skip
-        if tensors:
-            save_file(tensors, str(tmp / STATE_TENSORS))
-        info = {"format": "fly360-panodepth-trainer", "iteration": self.iteration, "total": self.total,
-                "elapsed_s": self.elapsed, "last_val": self.last_val, "param_groups": sd["param_groups"]}  # fmt: skip
-        (tmp / STATE_JSON).write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
-        return replace_directory(tmp, final)
+        final = self.run_dir / CHECKPOINT_DIR
+        with atomic_directory(final) as tmp:
+            save_network(self.net, tmp, iteration=self.iteration, seed=self.cfg.seed, preset=self.cfg.preset,
+                         validation=self.last_val, elapsed_s=round(self.elapsed, 1))  # fmt: skip
+            sd = self.optimizer.state_dict()
+            tensors = {f"opt.{i}.{k}": torch.as_tensor(v).detach().contiguous() for i, st in sd["state"].items()
+                       for k, v in st.items()}  # fmt: skip
+            if tensors:
+                save_file(tensors, str(tmp / STATE_TENSORS))
+            info = {
+                "format": "fly360-panodepth-trainer", "iteration": self.iteration, "total": self.total,
+                "elapsed_s": self.elapsed, "last_val": self.last_val, "param_groups": sd["param_groups"],
+            }  # fmt: skip
+            (tmp / STATE_JSON).write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
+        return final
 
     def _load(self) -> None:
         ck = self.run_dir / CHECKPOINT_DIR

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import json
 import shutil
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -26,23 +27,38 @@ STATE_TENSORS, STATE_JSON = "trainer.safetensors", "trainer.json"
 
 def save_checkpoint(run_dir: Path, policy: Policy, optimizer: torch.optim.Optimizer, info: dict[str, Any]) -> Path:
     """Write the checkpoint of ``run_dir`` atomically; ``info`` (JSON) must hold at least ``iteration``."""
-    final, tmp = run_dir / CHECKPOINT_DIR, run_dir / f"{CHECKPOINT_DIR}.tmp"
-    if tmp.exists():
+    final = run_dir / CHECKPOINT_DIR
+    with atomic_directory(final) as tmp:
+        tmp.mkdir(parents=True)
+        save(policy, tmp / "policy", iteration=int(info["iteration"]))
+        sd = optimizer.state_dict()
+        tensors: dict[str, torch.Tensor] = {}
+        for idx, st in sd["state"].items():
+            for key, value in st.items():
+                tensors[f"opt.{idx}.{key}"] = torch.as_tensor(value).detach().cpu().contiguous()
+        tensors["rng.torch_cpu"] = torch.get_rng_state()
+        if torch.cuda.is_available() and torch.cuda.is_initialized():
+            tensors["rng.torch_cuda"] = torch.cuda.get_rng_state()
+        save_file(tensors, str(tmp / STATE_TENSORS))
+        meta = {"format": "fly360-trainer", "format_version": 1, "param_groups": sd["param_groups"], **info}
+        (tmp / STATE_JSON).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+    return final
+
+
+@contextmanager
+def atomic_directory(final: Path) -> Iterator[Path]:
+    """Yield the path ``FINAL.tmp`` (absent: the caller creates it) to write a directory into; when the block
+    ends without an error it replaces ``final`` (:func:`replace_directory`), after an error it is removed and
+    ``final`` is left as it was."""
+    tmp = final.with_name(f"{final.name}.tmp")
+    if tmp.exists():  # left by a killed writer
         shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
-    save(policy, tmp / "policy", iteration=int(info["iteration"]))
-    sd = optimizer.state_dict()
-    tensors: dict[str, torch.Tensor] = {}
-    for idx, st in sd["state"].items():
-        for key, value in st.items():
-            tensors[f"opt.{idx}.{key}"] = torch.as_tensor(value).detach().cpu().contiguous()
-    tensors["rng.torch_cpu"] = torch.get_rng_state()
-    if torch.cuda.is_available() and torch.cuda.is_initialized():
-        tensors["rng.torch_cuda"] = torch.cuda.get_rng_state()
-    save_file(tensors, str(tmp / STATE_TENSORS))
-    meta = {"format": "fly360-trainer", "format_version": 1, "param_groups": sd["param_groups"], **info}
-    (tmp / STATE_JSON).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
-    return replace_directory(tmp, final)
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    replace_directory(tmp, final)
 
 
 def replace_directory(tmp: Path, final: Path) -> Path:

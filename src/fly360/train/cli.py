@@ -79,9 +79,14 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from fly360.train.runlog import plot_run
+    from fly360.train.runlog import plot_comparison, plot_run
 
-    print(plot_run(args.run))
+    if args.compare is not None:
+        print(plot_comparison(args.runs, args.compare))
+    elif len(args.runs) > 1:
+        raise Fly360Error("several runs are drawn in one picture: give it a file name with --compare OUT.png")
+    else:
+        print(plot_run(args.runs[0]))
     return 0
 
 
@@ -110,7 +115,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_train)
     q = sub.add_parser("plot", help="write loss.png (learning curves) for a training run directory")
-    q.add_argument("run", type=Path)
+    q.add_argument("runs", type=Path, nargs="+", metavar="run", help="training run directory (several with --compare)")
+    q.add_argument("--compare", type=Path, default=None, metavar="OUT.png",
+                   help="draw the validation curves of all the runs into this picture")  # fmt: skip
     q.set_defaults(func=cmd_plot)
     s = sub.add_parser("ship", help="copy a finished run's policy and its provenance (training.json) to weights/")
     s.add_argument("run", type=Path, help="training run directory")

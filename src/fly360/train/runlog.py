@@ -68,27 +68,44 @@ def read_log(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
-def plot_run(run_dir: str | Path) -> Path:
-    """Write ``loss.png`` (loss terms and validation success against iterations) for a run directory."""
-    run_dir = Path(run_dir)
-    log = run_dir / LOG_NAME
+def run_log(run_dir: str | Path) -> list[dict[str, str]]:
+    """The logged iterations of a training run directory (clear error when there are none)."""
+    log = Path(run_dir) / LOG_NAME
     if not log.is_file():
         raise Fly360Error(f"{run_dir}: no {LOG_NAME} (not a training run directory?)")
     rows = read_log(log)
     if not rows:
         raise Fly360Error(f"{log}: no iterations logged yet")
+    return rows
+
+
+def column(rows: list[dict[str, str]], name: str) -> tuple[list[float], list[float]]:
+    """Iterations and values of one log column, where it was written (validation columns: every val_every)."""
+    xs, ys = [], []
+    for r in rows:
+        if r.get(name) not in (None, ""):
+            xs.append(float(r["iteration"]))
+            ys.append(float(r[name]))
+    return xs, ys
+
+
+def _pyplot() -> Any:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def plot_run(run_dir: str | Path) -> Path:
+    """Write ``loss.png`` (loss terms and validation success against iterations) for a run directory."""
+    run_dir = Path(run_dir)
+    rows = run_log(run_dir)
+    plt = _pyplot()
+
     def col(name: str) -> tuple[list[float], list[float]]:
-        xs, ys = [], []
-        for r in rows:
-            if r.get(name) not in (None, ""):
-                xs.append(float(r["iteration"]))
-                ys.append(float(r[name]))
-        return xs, ys
+        return column(rows, name)
 
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.2))
     for name in TERMS:
@@ -129,6 +146,31 @@ def plot_run(run_dir: str | Path) -> Path:
     fig.suptitle(str(run_dir.name))
     fig.tight_layout()
     out = run_dir / PLOT_NAME
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
+
+
+def plot_comparison(run_dirs: list[str | Path], out: str | Path) -> Path:
+    """Validation curves of several runs in one picture: hover success and collision time per episode."""
+    logs = [(Path(r), run_log(r)) for r in run_dirs]
+    plt = _pyplot()
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.2))
+    for run_dir, rows in logs:
+        xs, ys = column(rows, "val_success_hover")
+        ax1.plot(xs, ys, marker="o", ms=3, label=run_dir.name)
+        xs, ys = column(rows, "val_collision_time")
+        ax2.plot(xs, ys, marker="s", ms=3, label=run_dir.name)
+    ax1.set_ylim(-0.02, 1.02)
+    ax1.set_ylabel("validation success, hover episodes")
+    ax2.set_ylim(bottom=0)
+    ax2.set_ylabel("validation collision time per episode (s)")
+    for ax in (ax1, ax2):
+        ax.set_xlabel("iteration")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    out = Path(out)
     fig.savefig(out, dpi=100)
     plt.close(fig)
     return out

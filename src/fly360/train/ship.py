@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from fly360.errors import Fly360Error
-from fly360.train.checkpoint import CHECKPOINT_DIR, STATE_JSON, has_checkpoint, replace_directory
+from fly360.train.checkpoint import CHECKPOINT_DIR, STATE_JSON, atomic_directory, has_checkpoint
 
 PROVENANCE = "training.json"
 
@@ -60,9 +60,7 @@ def ship_run(run_dir: str | Path, dest: str | Path, *, allow_unfinished: bool = 
             "finish it with `fly360 train --out RUN --resume` (or pass --allow-unfinished)"
         )
     dest = Path(dest)
-    tmp = dest.with_name(f"{dest.name}.tmp")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    shutil.copytree(Path(run_dir) / CHECKPOINT_DIR / "policy", tmp)
-    (tmp / PROVENANCE).write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
-    return replace_directory(tmp, dest)  # an interrupted ship leaves the previous weights, never half of them
+    with atomic_directory(dest) as tmp:  # an interrupted ship leaves the previous weights, never half of them
+        shutil.copytree(Path(run_dir) / CHECKPOINT_DIR / "policy", tmp)
+        (tmp / PROVENANCE).write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
+    return dest
