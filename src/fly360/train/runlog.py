@@ -103,21 +103,17 @@ def plot_run(run_dir: str | Path) -> Path:
     run_dir = Path(run_dir)
     rows = run_log(run_dir)
     plt = _pyplot()
-
-    def col(name: str) -> tuple[list[float], list[float]]:
-        return column(rows, name)
-
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.2))
     for name in TERMS:
-        xs, ys = col(name)
+        xs, ys = column(rows, name)
         if xs and any(y > 0 for y in ys):
             ax1.plot(xs, [max(y, 1e-6) for y in ys], lw=2.0 if name == "total" else 1.0, label=name)
-    xs, ys = col("total")
+    xs, ys = column(rows, "total")
     if len(ys) >= 10:  # the training loss is noisy (fresh worlds every iteration): add a running mean
         k = max(5, len(ys) // 20)
         smooth = np.convolve(ys, np.ones(k) / k, mode="valid")
         ax1.plot(xs[k - 1 :], smooth, color="black", lw=1.5, label=f"total, mean of {k}")
-    xs, ys = col("val_loss")
+    xs, ys = column(rows, "val_loss")
     if xs:
         ax1.plot(xs, ys, "k--", marker="o", ms=3, lw=1.0, label="validation total")
     ax1.set_yscale("log")
@@ -127,11 +123,11 @@ def plot_run(run_dir: str | Path) -> Path:
     ax1.grid(alpha=0.3)
     for name, label in (("val_success", "validation (all)"), ("val_success_hover", "validation hover"),
                         ("train_success", "training batch")):  # fmt: skip
-        xs, ys = col(name)
+        xs, ys = column(rows, name)
         if xs:
             ax2.plot(xs, ys, marker="o" if name != "train_success" else None, ms=3, label=label,
                      alpha=0.5 if name == "train_success" else 1.0)  # fmt: skip
-    xs, ys = col("val_collision_time")
+    xs, ys = column(rows, "val_collision_time")
     if xs:
         ax3 = ax2.twinx()
         ax3.plot(xs, ys, "r:", marker="s", ms=3, label="validation collision time (s)")
