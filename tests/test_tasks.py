@@ -115,6 +115,15 @@ def test_follow_target_moves_at_the_set_speed_on_a_free_path():
         assert torch.allclose(batch.subject(torch.full((2,), s)).double(), target, atol=1e-5)
 
 
+def test_follow_walk_leaves_a_boxed_in_start_from_another_free_point():
+    # In this park world the first start drawn is a pocket no 4 m piece can leave (found by the Gymnasium
+    # checker's unseeded reset); the walk starts from another free point instead of failing the reset.
+    batch = TaskBatch(TaskSpec("follow", "park", duration=10.0), 1, 242026958)
+    space, path = FreeSpace(batch.worlds[0]), batch.layouts[0].path
+    assert len(path) >= 2 and space.segment_clear(path[:-1], path[1:], 0.79).all()
+    assert not np.allclose(path[0], [5.36, 22.62, 2.88], atol=0.01)
+
+
 def test_film_path_is_the_specified_orbit_and_yaw_faces_the_subject():
     batch = TaskBatch(TaskSpec("film", "park", duration=10.0), 3, 0)
     for i, lay in enumerate(batch.layouts):
