@@ -45,7 +45,7 @@ from fly360.perception.panodepth import (
     load_network,
     save_network,
 )
-from fly360.train.checkpoint import atomic_directory, check_resumable
+from fly360.train.checkpoint import atomic_directory, check_resumable, optimizer_tensors, restore_optimizer
 from fly360.train.runlog import LOG_NAME, RunLog, read_log
 
 PRESETS = ("standard", "tiny")
@@ -221,8 +221,7 @@ class DepthTrainer:
             save_network(self.net, tmp, iteration=self.iteration, seed=self.cfg.seed, preset=self.cfg.preset,
                          validation=self.last_val, elapsed_s=round(self.elapsed, 1))  # fmt: skip
             sd = self.optimizer.state_dict()
-            tensors = {f"opt.{i}.{k}": torch.as_tensor(v).detach().contiguous() for i, st in sd["state"].items()
-                       for k, v in st.items()}  # fmt: skip
+            tensors = optimizer_tensors(sd)
             if tensors:
                 save_file(tensors, str(tmp / STATE_TENSORS))
             info = {
@@ -242,15 +241,8 @@ class DepthTrainer:
         if trained.config != self.net_cfg:
             raise Fly360Error(f"{ck}: the checkpoint's network {trained.config} differs from this run's")
         self.net.load_state_dict(trained.state_dict())
-        state: dict[int, dict[str, Tensor]] = {}
-        if (ck / STATE_TENSORS).is_file():
-            for name, value in load_file(str(ck / STATE_TENSORS)).items():
-                _, idx, key = name.split(".", 2)
-                state.setdefault(int(idx), {})[key] = value
-        try:
-            self.optimizer.load_state_dict({"state": state, "param_groups": info["param_groups"]})
-        except (ValueError, KeyError) as exc:
-            raise Fly360Error(f"{ck}: optimiser state does not fit this network ({exc}): use a new --out") from None
+        tensors = load_file(str(ck / STATE_TENSORS)) if (ck / STATE_TENSORS).is_file() else {}
+        restore_optimizer(self.optimizer, tensors, info["param_groups"], ck)
         self.iteration, self.elapsed = int(info["iteration"]), float(info["elapsed_s"])
         self.total, self.last_val = info.get("total"), info.get("last_val", {})
 

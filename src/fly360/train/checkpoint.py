@@ -32,10 +32,7 @@ def save_checkpoint(run_dir: Path, policy: Policy, optimizer: torch.optim.Optimi
         tmp.mkdir(parents=True)
         save(policy, tmp / "policy", iteration=int(info["iteration"]))
         sd = optimizer.state_dict()
-        tensors: dict[str, torch.Tensor] = {}
-        for idx, st in sd["state"].items():
-            for key, value in st.items():
-                tensors[f"opt.{idx}.{key}"] = torch.as_tensor(value).detach().cpu().contiguous()
+        tensors = optimizer_tensors(sd)
         tensors["rng.torch_cpu"] = torch.get_rng_state()
         if torch.cuda.is_available() and torch.cuda.is_initialized():
             tensors["rng.torch_cuda"] = torch.cuda.get_rng_state()
@@ -100,19 +97,36 @@ def load_checkpoint(run_dir: Path, policy: Policy, optimizer: torch.optim.Optimi
     trained = load(ck / "policy")
     policy.load_state_dict(trained.state_dict())
     tensors = load_file(str(ck / STATE_TENSORS))
+    restore_optimizer(optimizer, tensors, meta["param_groups"], ck)
+    torch.set_rng_state(tensors["rng.torch_cpu"])
+    if "rng.torch_cuda" in tensors and torch.cuda.is_available():
+        torch.cuda.set_rng_state(tensors["rng.torch_cuda"])
+    return meta
+
+
+def optimizer_tensors(state_dict: dict[str, Any]) -> dict[str, torch.Tensor]:
+    """An optimiser ``state_dict()``'s per-parameter state as safetensors entries ``opt.<param index>.<key>``."""
+    return {
+        f"opt.{idx}.{key}": torch.as_tensor(value).detach().cpu().contiguous()
+        for idx, st in state_dict["state"].items()
+        for key, value in st.items()
+    }
+
+
+def restore_optimizer(
+    optimizer: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], param_groups: list, ck: Path
+) -> None:
+    """Load the ``opt.*`` entries of ``tensors`` (other entries are ignored) and ``param_groups`` into
+    ``optimizer``; state that does not fit its parameters is a clear error naming the checkpoint ``ck``."""
     state: dict[int, dict[str, torch.Tensor]] = {}
     for name, value in tensors.items():
         if name.startswith("opt."):
             _, idx, key = name.split(".", 2)
             state.setdefault(int(idx), {})[key] = value
     try:
-        optimizer.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
+        optimizer.load_state_dict({"state": state, "param_groups": param_groups})
     except (ValueError, KeyError) as exc:
         raise Fly360Error(f"{ck}: optimiser state does not fit this network ({exc}): use a new --out") from None
-    torch.set_rng_state(tensors["rng.torch_cpu"])
-    if "rng.torch_cuda" in tensors and torch.cuda.is_available():
-        torch.cuda.set_rng_state(tensors["rng.torch_cuda"])
-    return meta
 
 
 def check_resumable(saved: dict[str, Any], new: dict[str, Any], resumable: Iterable[str], run_dir: Path) -> None:
