@@ -74,6 +74,16 @@ def test_paper_preset_is_the_papers() -> None:
     assert cfg.loss == LossWeights()
 
 
+def test_a_run_saved_before_val_launch_distance_keeps_its_validation() -> None:
+    """Validation throws from the benchmark's 8 m; a config written before that field validates as it did then."""
+    assert preset("quick").val_launch_distance == 8.0
+    old = preset("quick").to_dict()
+    del old["val_launch_distance"]
+    assert TrainConfig.from_dict(old).val_launch_distance is None
+    with pytest.raises(Fly360Error, match="val_launch_distance"):
+        tiny(val_launch_distance=-1.0)
+
+
 def test_bad_config_is_refused_with_a_hint() -> None:
     with pytest.raises(Fly360Error, match="--method"):
         preset("quick", "no-such-net")
@@ -177,8 +187,13 @@ def test_thrown_spheres_aimed_off_the_drone_pass_within_the_miss_range() -> None
     unit = v / torch.linalg.norm(v, dim=-1, keepdim=True)
     passing = torch.linalg.norm(torch.linalg.cross(ep.start[:, None] - c, unit, dim=-1), dim=-1)
     assert ((passing >= 0.3 - 1e-4) & (passing <= 0.6 + 1e-4)).all()
-    val = sample_episodes(cfg, np.random.default_rng(5), seeds, kinds=[HOVER] * 4, launch=(3, 2.5, 0.3))
-    assert not val.launcher.miss.any()  # validation throws aim like the benchmark's
+    val = sample_episodes(cfg, np.random.default_rng(5), seeds, kinds=[HOVER] * 4, launch=(3, 2.5, 0.3, 8.0))
+    assert not val.launcher.miss.any()  # validation throws aim like the benchmark's, from its distance
+    assert torch.all(val.launcher.distance == 8.0)
+    drawn = sample_episodes(cfg, np.random.default_rng(5), seeds, kinds=[HOVER] * 4, launch=(3, 2.5, 0.3, None))
+    lo, hi = cfg.launch_distance
+    assert bool(((drawn.launcher.distance >= lo) & (drawn.launcher.distance <= hi)).all())
+    assert torch.equal(drawn.launcher.directions, val.launcher.directions)  # one random stream either way
 
 
 def test_batched_clearance_equals_per_step_calls() -> None:

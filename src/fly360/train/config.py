@@ -77,6 +77,8 @@ class TrainConfig:
     val_launch_count: int = 3  # the benchmark's easiest hover setting: 3 spheres of 0.3 m at 2.5 m/s
     val_launch_speed: float = 2.5
     val_launch_radius: float = 0.3
+    # m, the benchmark's throw distance; None: drawn from launch_distance (how runs before it validated)
+    val_launch_distance: float | None = 8.0
     drone_radius: float = 0.15  # collision radius for the success rate
     # --- bookkeeping ---
     checkpoint_minutes: float = 5.0
@@ -105,6 +107,7 @@ class TrainConfig:
         unknown = sorted(set(data) - names)
         if unknown:
             raise Fly360Error(f"training config has unknown field(s) {', '.join(unknown)}")
+        data.setdefault("val_launch_distance", None)  # a run saved before the field validated this way
         if isinstance(data.get("loss"), dict):
             data["loss"] = LossWeights(**data["loss"])
         for f in fields(TrainConfig):  # JSON turns tuples into lists
@@ -141,6 +144,9 @@ def _validate(c: TrainConfig) -> None:
         value = getattr(c, name)
         if not isinstance(value, int | float) or not math.isfinite(value) or value <= 0:
             raise Fly360Error(f"training option {name} must be a positive number, got {value!r}")
+    d = c.val_launch_distance
+    if d is not None and (isinstance(d, bool) or not isinstance(d, int | float) or not math.isfinite(d) or d <= 0):
+        raise Fly360Error(f"training option val_launch_distance must be a positive number or null, got {d!r}")
     if not 0.0 <= c.val_goal_share <= 1.0:
         raise Fly360Error(f"training option val_goal_share must be in [0, 1], got {c.val_goal_share!r}")
     for name in ("lr_final_ratio", "weight_decay", "grad_clip", "depth_noise"):

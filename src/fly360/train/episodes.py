@@ -89,13 +89,14 @@ def sample_episodes(
     world_seeds: list[int],
     *,
     kinds: list[int] | None = None,
-    launch: tuple[int, float, float] | None = None,
+    launch: tuple[int, float, float, float | None] | None = None,
     max_steps: int | None = None,
 ) -> Episodes:
     """Episodes in the ``train`` worlds ``world_seeds`` (one per episode).
 
-    ``kinds`` forces the episode kinds (else drawn from ``cfg.episode_mix``); ``launch = (count, speed, radius)``
-    fixes the thrown spheres (validation: the benchmark's hover setting) instead of drawing them per episode.
+    ``kinds`` forces the episode kinds (else drawn from ``cfg.episode_mix``); ``launch = (count, speed, radius,
+    distance)`` fixes the thrown spheres (validation: the benchmark's hover setting) instead of drawing them per
+    episode (``distance`` None: drawn from ``cfg.launch_distance`` all the same).
     """
     b = len(world_seeds)
     mix = np.asarray(cfg.episode_mix, dtype=np.float64)
@@ -134,7 +135,9 @@ def sample_episodes(
         count = np.full(b, launch[0])
         speed = np.full((b, k_max), launch[1])
         radius = np.full((b, k_max), launch[2])
-    distance = _uniform(rng, cfg.launch_distance, (b, k_max))
+    distance = _uniform(rng, cfg.launch_distance, (b, k_max))  # drawn in any case: the stream stays the same
+    if launch is not None and launch[3] is not None:
+        distance = np.full((b, k_max), launch[3])
     pause = _uniform(rng, cfg.launch_pause, (b, k_max))
     first = rng.uniform(0.0, 1.0, size=(b, k_max)) * (distance / speed)  # staggered first throws
     steps = max_steps or max(cfg.rollout_steps, cfg.val_steps)

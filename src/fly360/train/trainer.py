@@ -177,7 +177,7 @@ class Trainer:
             n_goal = int(round(cfg.val_goal_share * n))
             kinds = [HOVER] * (n - n_goal) + [GOAL] * n_goal
             seeds = [10**9 + k for k in range(n)]
-            launch = (cfg.val_launch_count, cfg.val_launch_speed, cfg.val_launch_radius)
+            launch = (cfg.val_launch_count, cfg.val_launch_speed, cfg.val_launch_radius, cfg.val_launch_distance)
             ep = sample_episodes(cfg, rng, seeds, kinds=kinds, launch=launch, max_steps=cfg.val_steps)
             self._val_episodes = to_device(ep, self.device)
         return self._val_episodes
