@@ -196,6 +196,39 @@ def test_thrown_spheres_aimed_off_the_drone_pass_within_the_miss_range() -> None
     assert torch.equal(drawn.launcher.directions, val.launcher.directions)  # one random stream either way
 
 
+def test_homing_spheres_re_aim_at_a_drone_that_moved_until_their_last_metres() -> None:
+    from fly360.sim import reset
+
+    seeds = [31, 32, 33, 34]
+    straight = sample_episodes(tiny(launch_count=(2, 2)), np.random.default_rng(7), seeds, kinds=[HOVER] * 4)
+    cfg = tiny(launch_count=(2, 2), launch_distance=(6.0, 8.0), launch_homing=(2.0, 2.0))
+    ep = sample_episodes(cfg, np.random.default_rng(7), seeds, kinds=[HOVER] * 4)
+    assert torch.equal(straight.launcher.directions, ep.launcher.directions)  # homing drawn last
+    assert not straight.launcher.homing.any() and bool((ep.launcher.homing == 2.0).all())
+    state = reset(ep.start, SimConfig(randomize=False))
+    state = dataclasses.replace(state, t=torch.full((4,), 10.0))
+    scenes, launcher = ep.launcher.update(ep.scenes, state)  # every sphere thrown, 6-8 m away
+    idx = launcher.slots[..., None].expand(-1, -1, 3)
+
+    def course(scenes, p):
+        c, v = scenes.sphere_center.gather(1, idx), scenes.sphere_velocity.gather(1, idx)
+        unit = v / torch.linalg.norm(v, dim=-1, keepdim=True)
+        return torch.linalg.norm(torch.linalg.cross(p[:, None] - c, unit, dim=-1), dim=-1), v
+
+    moved = dataclasses.replace(state, p=state.p + torch.tensor([0.0, 1.0, 0.0]))  # the drone stepped aside
+    passing, _ = course(scenes, moved.p)
+    assert bool((passing > 0.3).all())  # the straight course now misses it
+    steered, launcher = launcher.update(scenes, moved)
+    passing, v = course(steered, moved.p)
+    assert bool((passing < 1e-4).all())  # re-aimed dead at it, same speed
+    assert torch.allclose(torch.linalg.norm(v, dim=-1), launcher.speed)
+    before = steered.sphere_velocity.gather(1, idx)[:, 0]
+    ahead = before / torch.linalg.norm(before, dim=-1, keepdim=True) + torch.tensor([0.0, 0.0, 0.3])
+    near = dataclasses.replace(moved, p=steered.sphere_center.gather(1, idx)[:, 0] + 1.5 * ahead)  # off its course
+    after, _ = launcher.update(steered, near)
+    assert torch.equal(after.sphere_velocity.gather(1, idx)[:, 0], before)  # within 2 m: it flies straight on
+
+
 def test_batched_clearance_equals_per_step_calls() -> None:
     cfg = tiny()
     ep = sample_episodes(cfg, np.random.default_rng(1), [3, 4], kinds=[HOVER, HOVER], max_steps=10)

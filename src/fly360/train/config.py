@@ -69,6 +69,9 @@ class TrainConfig:
     # aim this far off the drone (m, perpendicular to the throw): a throw aimed dead at a hovering drone gives
     # no sideways gradient (the pass is symmetric about the line), a near miss says which way is out
     launch_miss: Range = (0.0, 0.0)
+    # a sphere farther than this from the drone (m) re-aims at it every step, then flies straight (0: straight
+    # throws): a drone that keeps moving about is missed by straight throws without seeing them, not by these
+    launch_homing: Range = (0.0, 0.0)
     # --- validation (fixed seeds, no gradient) ---
     val_every: int = 100  # iterations (0: never)
     val_batch: int = 32  # hover with thrown spheres, and goal flights (with the same spheres)

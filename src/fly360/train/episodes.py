@@ -3,7 +3,8 @@
 Each episode is one of three kinds: ``HOVER`` (hold the start point), ``GOAL`` (fly to a point 6-20 m away)
 and ``MOVING`` (follow a goal moving at constant velocity). Every episode also has 1-4 spheres that are
 thrown at the drone from random directions (intercept course, optionally aimed a random distance off so that
-most throws are near misses whose gradient says which way is out), again and again after they fly past, on
+most throws are near misses whose gradient says which way is out, optionally homing on the drone until their
+last metres), again and again after they fly past, on
 top of the static and moving clutter of the ``train`` world: the threat of the benchmark's hover task
 (K spheres of 0.3 m at 2.5 or 5 m/s) without ever using a benchmark world.
 
@@ -43,9 +44,13 @@ class Launcher:
     directions: Tensor  # (S, B, K, 3) pre-drawn throw directions, used in turn
     miss: Tensor  # (S, B, K, 3) pre-drawn aim offsets (perpendicular to the throw), used in turn
     throws: Tensor  # (B, K) number of throws so far
+    homing: Tensor  # (B, K) m: a sphere farther than this re-aims at the drone every step (0: thrown straight)
 
     def update(self, scenes: SceneBatch, state: DroneState) -> tuple[SceneBatch, Launcher]:
-        """Throw every sphere whose time has come at the drone's current position and velocity."""
+        """Steer homing spheres, then throw every sphere whose time has come at the drone's current position and
+        velocity."""
+        if bool((self.homing > 0).any()):
+            scenes = self.steer(scenes, state)
         due = self.active & (state.t[:, None] >= self.next_launch)
         if not bool(due.any()):
             return scenes, self
@@ -57,6 +62,27 @@ class Launcher:
             flight = 2.0 * self.distance / self.speed  # past the drone and as far again
             nxt = torch.where(due, state.t[:, None] + flight + self.pause, self.next_launch)
         return scenes, replace(self, next_launch=nxt, throws=self.throws + due.long())
+
+    @torch.no_grad()
+    def steer(self, scenes: SceneBatch, state: DroneState) -> SceneBatch:
+        """Re-aim every approaching sphere farther than ``homing`` from the drone on an intercept course.
+
+        A sphere thrown straight misses a drone that merely keeps turning (it is aimed where the drone would be
+        if it flew straight on), so training on such throws alone rewards moving about blind. A homing sphere
+        flies straight only over its last ``homing`` metres: what it takes to be missed then is to see it coming.
+        """
+        idx = self.slots[..., None].expand(*self.slots.shape, 3)
+        centre, velocity = scenes.sphere_center.gather(1, idx), scenes.sphere_velocity.gather(1, idx)
+        offset = state.p.detach()[:, None] - centre
+        distance = torch.linalg.norm(offset, dim=-1)
+        approaching = (offset * velocity).sum(-1) > 0
+        steer = self.active & (self.throws > 0) & approaching & (distance > self.homing)
+        if not bool(steer.any()):
+            return scenes
+        time_to_go = distance / self.speed
+        aim = offset + state.v.detach()[:, None] * time_to_go[..., None]
+        heading = aim / torch.linalg.norm(aim, dim=-1, keepdim=True).clamp_min(1e-9)
+        return set_spheres(scenes, self.slots, velocity=heading * self.speed[..., None], where=steer)
 
 
 @dataclass(frozen=True)
@@ -156,6 +182,11 @@ def sample_episodes(
         side = torch.randn((n_dirs, b, k_max, 3), generator=gen)
         side = side - (side * directions).sum(-1, keepdim=True) * directions  # perpendicular to the throw
         miss = side / torch.linalg.norm(side, dim=-1, keepdim=True).clamp_min(1e-9) * size[..., None]
+    homing_range = cfg.launch_homing if launch is None else (0.0, 0.0)
+    homing = torch.zeros(b, k_max)
+    if homing_range[1] > 0:  # drawn last: runs without homing keep their random stream
+        lo, hi = homing_range
+        homing = lo + (hi - lo) * torch.rand((b, k_max), generator=gen)
     launcher = Launcher(
         slots=slots,
         active=torch.as_tensor(np.arange(k_max)[None, :] < count[:, None]),
@@ -166,6 +197,7 @@ def sample_episodes(
         directions=directions,
         miss=miss,
         throws=torch.zeros(b, k_max, dtype=torch.long),
+        homing=homing,
     )
 
     def t(x: np.ndarray) -> Tensor:
