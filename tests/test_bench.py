@@ -72,6 +72,41 @@ def test_benchmark_discriminates_no_avoid_from_oracle():
     assert oracle["successes"] >= 3 and oracle["ct"] < blind["ct"]
 
 
+def test_circling_reference_flies_its_circle_round_the_goal():
+    """Clean dynamics, no obstacles: after settling the drone flies the 0.6 m circle at 0.9 m/s (one step of
+    latency and the thrust filter put it 2-3% outside)."""
+    import torch
+
+    from fly360.control import CircleTracker, Situation
+    from fly360.sim import SimConfig, reset, step
+
+    cfg, dt, b = SimConfig(randomize=False), 1.0 / 15.0, 3
+    goal = torch.tensor([[0.0, 0.0, 2.0], [5.0, -1.0, 1.5], [-3.0, 4.0, 3.0]])
+    state = reset(goal, cfg, yaw=torch.tensor([0.0, 1.0, -2.5]))
+    ctrl = CircleTracker(radius=0.6, speed=0.9)
+    radius, speed = [], []
+    for k in range(300):
+        sit = Situation(state, None, goal, torch.full((b,), 3.0), torch.full((b,), 0.2))
+        u, v_hat = ctrl.act(sit)
+        state = step(state, u, v_hat, None, dt, cfg)
+        if k >= 150:  # 10 s in
+            radius.append(torch.linalg.norm((state.p - goal)[:, :2], dim=-1))
+            speed.append(torch.linalg.norm(state.v, dim=-1))
+    radius, speed = torch.stack(radius), torch.stack(speed)
+    assert bool(((radius > 0.57) & (radius < 0.63)).all()), (radius.min(), radius.max())  # lag: 0.615
+    assert bool(((speed > 0.85) & (speed < 0.95)).all()), (speed.min(), speed.max())
+    with pytest.raises(ValueError, match="positive"):
+        CircleTracker(radius=0.0)
+
+
+def test_circling_is_missed_more_often_than_a_drone_that_holds_still():
+    """Throws aim where the drone would be if it flew straight on: turning alone makes some of them miss."""
+    spec = TaskSpec("hover", "park", objects=3, speed=2.5, duration=40.0)
+    still = run(Setting(spec, "no-avoid", trials=4, seed=0)).summary
+    circling = run(Setting(spec, "circling", trials=4, seed=0)).summary
+    assert circling["ct"] < 0.5 * still["ct"]
+
+
 def test_cli_bench_writes_results_and_replay_plots(tmp_path, capsys):
     out = tmp_path / "x"
     argv = ["bench", "--method", "no-avoid", "--task", "film", "--env", "park", "--objects", "2", "--speed", "6",

@@ -132,6 +132,38 @@ class GoalTracker:
         return u, heading_velocity(s)
 
 
+class CircleTracker:
+    """``circling`` reference: blind to obstacles, it flies a horizontal circle around the goal.
+
+    Spheres are thrown at where the drone would be if it flew straight on (``fly360.sim.obstacles.launch_toward``),
+    so a drone that keeps turning is missed by many of them without seeing anything. This reference measures how
+    much of a benchmark setting's success rate motion alone buys. Per environment, a set point runs round the
+    goal at ``speed``; the commanded acceleration (issued like the oracle's, ``u = v + a / k``) is its
+    centripetal acceleration plus a PD pull onto it (``gain`` per s on position and velocity errors).
+    """
+
+    def __init__(self, radius: float = 0.6, speed: float = 0.9, gain: float = 2.0, k: float = 1.0) -> None:
+        if not (radius > 0 and speed > 0 and gain > 0 and k > 0):
+            raise ValueError(f"circling: radius, speed, gain, k must be positive, got {radius}, {speed}, {gain}, {k}")
+        self.radius, self.speed, self.gain, self.k = float(radius), float(speed), float(gain), float(k)
+
+    def reset(self, batch_size: int, done: Tensor | None = None) -> None:
+        pass
+
+    def act(self, situation: Situation) -> tuple[Tensor, Tensor]:
+        s = situation.state
+        omega = self.speed / self.radius
+        phase = omega * s.t
+        zero = torch.zeros_like(phase)
+        radial = torch.stack([torch.cos(phase), torch.sin(phase), zero], -1)
+        tangent = torch.stack([-torch.sin(phase), torch.cos(phase), zero], -1)
+        position_error = situation.goal + self.radius * radial - s.p
+        velocity_error = self.speed * tangent - s.v
+        accel = -omega * self.speed * radial + self.gain * (position_error + velocity_error)
+        v_hat = heading_velocity(s)
+        return v_hat + world_to_heading(accel, s.yaw) / self.k, v_hat  # the simulator commands exactly accel
+
+
 @dataclass
 class OracleSettings:
     """Gains of the privileged reference; accelerations in m/s^2, times in s, distances in m."""

@@ -9,7 +9,7 @@ import torch
 from torch import Tensor
 
 from fly360.cameras import Rig, erp_rig
-from fly360.control import Controller, GoalTracker, OracleController, PolicyController, Situation
+from fly360.control import CircleTracker, Controller, GoalTracker, OracleController, PolicyController, Situation
 from fly360.errors import Fly360Error
 from fly360.perception.base import DepthBackend
 from fly360.perception.oracle import gaussian_noise
@@ -17,7 +17,7 @@ from fly360.policies import load
 from fly360.render import render
 from fly360.sim import camera_pose
 
-REFERENCES = ("no-avoid", "oracle")  # need no checkpoint and see no depth
+REFERENCES = ("no-avoid", "oracle", "circling")  # need no checkpoint and see no depth
 
 
 class DepthNoise:
@@ -108,7 +108,7 @@ def make_controller(method: str, checkpoint: str | Path | None = None, *, depth_
                     seed: int = 0, fast: bool = True, depth: str | None = None,
                     depth_checkpoint: str | Path | None = None, depth_height: int | None = None,
                     oracle_noise: str = "gaussian") -> Controller:  # fmt: skip
-    """``no-avoid`` / ``oracle``, or the policy of ``checkpoint`` (any label, e.g. ``fly360-free-yaw``).
+    """``no-avoid`` / ``oracle`` / ``circling``, or the policy of ``checkpoint`` (any label, e.g. ``fly360-free-yaw``).
 
     ``fast``: run the policy as deployed, through :func:`fly360.policies.inference.optimize_for_inference`
     (bf16 encoder where the CPU has it, int8 visual projection; actions within 1e-2 m/s of fp32, about 2x
@@ -121,6 +121,8 @@ def make_controller(method: str, checkpoint: str | Path | None = None, *, depth_
         return GoalTracker()
     if method == "oracle":
         return OracleController()
+    if method == "circling":
+        return CircleTracker()
     if checkpoint is None:
         raise Fly360Error(
             f"method {method!r} needs --checkpoint DIR (a trained policy); only {', '.join(REFERENCES)} run without"

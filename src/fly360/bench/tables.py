@@ -11,7 +11,7 @@ from pathlib import Path
 
 PAPER_DIR = Path(__file__).parent / "paper"
 PAPER_NAME = {"vit-lstm": "vit", "vit-fc": "vit"}  # our registry names -> the paper's row names
-REFERENCE_VIEW = {"no-avoid": "reference", "oracle": "reference (privileged)"}
+REFERENCE_VIEW = {"no-avoid": "reference", "oracle": "reference (privileged)", "circling": "reference (blind motion)"}
 
 
 def read_paper(name: str) -> list[dict]:

@@ -69,7 +69,7 @@ class Launcher:
 
         A sphere thrown straight misses a drone that merely keeps turning (it is aimed where the drone would be
         if it flew straight on), so training on such throws alone rewards moving about blind. A homing sphere
-        flies straight only over its last ``homing`` metres: what it takes to be missed then is to see it coming.
+        flies straight only over its last ``homing`` metres: to be missed, the drone must get out of its way there.
         """
         idx = self.slots[..., None].expand(*self.slots.shape, 3)
         centre, velocity = scenes.sphere_center.gather(1, idx), scenes.sphere_velocity.gather(1, idx)
