@@ -9,7 +9,9 @@ azimuth relative to the heading on a 30-degree grid (+-5 degrees jitter) and an 
 and flies on for twice that distance (the benchmark's launcher: 8 m to the aim point, 16 m in all).
 A throw is a hit when the centres come closer than 0.45 m (sphere + drone radius). A heading-independent
 policy has the same hit rate in every row; ``no-avoid`` (``--method no-avoid``) shows the rate of a drone that
-does not react. This diagnostic found the encoder-init problem documented in docs/training.md. Ends with one
+does not react. The same flight is then repeated with nothing thrown: a policy that is missed because it keeps
+moving about, whatever it sees, moves as much there (mean speed, largest distance from the hover point).
+This diagnostic found the encoder-init problem documented in docs/training.md. Ends with one
 JSON line.
 """
 
@@ -43,9 +45,13 @@ def throws(reps: int, seed: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tens
 
 
 def fly(
-    controller, reps: int, speed: float, distance: float, seed: int
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Grid azimuths (deg), per-azimuth hit rate and mean closest approach (m)."""
+    controller, reps: int, speed: float, distance: float, seed: int, throw: bool = True
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict[str, float]]:
+    """Grid azimuths (deg), per-azimuth hit rate, mean closest approach (m) and how the drone moved.
+
+    ``throw=False`` leaves the sphere parked: the same flight with nothing in sight, which tells a policy that
+    dodges what it sees from one that keeps moving about whatever it sees (and is missed by luck).
+    """
     grid, az, el, yaw = throws(reps, seed)
     n = len(az)
     cfg = SimConfig(yaw_mode="fixed", randomize=False)
@@ -57,21 +63,26 @@ def fly(
     goal, max_speed, radius = p0.clone(), torch.full((n,), 2.0), torch.full((n,), 0.2)
     controller.reset(n)
     closest = torch.full((n,), math.inf)
+    speeds, offsets = [], []
     steps = int(math.ceil(2.0 * distance / speed / DT))  # like the benchmark's launcher: flies 2x the distance
     with torch.no_grad():
         for _ in range(15):  # settle with the sphere parked far away
             u, v_hat = controller.act(Situation(state, scenes, goal, max_speed, radius))
             state = step(state, u, v_hat, None, DT, cfg)
-        # thrown from where the drone is now (it may have drifted while settling)
-        scenes = set_spheres(scenes, slots, center=(state.p + distance * d)[:, None], velocity=(-speed * d)[:, None])
+        if throw:  # thrown from where the drone is now (it may have drifted while settling)
+            centre, velocity = (state.p + distance * d)[:, None], (-speed * d)[:, None]
+            scenes = set_spheres(scenes, slots, center=centre, velocity=velocity)
         for _ in range(steps):
             u, v_hat = controller.act(Situation(state, scenes, goal, max_speed, radius))
             state = step(state, u, v_hat, None, DT, cfg)
             scenes = scenes.moved(DT)
             centre = scenes.sphere_center[torch.arange(n), slots[:, 0]]
             closest = torch.minimum(closest, (centre - state.p).norm(dim=-1))
+            speeds.append(state.v.norm(dim=-1))
+            offsets.append((state.p - p0).norm(dim=-1))
     hit = (closest < HIT).float().reshape(len(grid), reps)
-    return grid, hit.mean(1), closest.reshape(len(grid), reps).mean(1)
+    motion = {"mean_speed": float(torch.stack(speeds).mean()), "max_offset": float(torch.stack(offsets).max())}
+    return grid, hit.mean(1), closest.reshape(len(grid), reps).mean(1), motion
 
 
 def main() -> None:
@@ -90,13 +101,22 @@ def main() -> None:
         controller, label = PolicyController(load(args.checkpoint).eval(), RenderSettings()), args.checkpoint
     else:
         ap.error("give a checkpoint directory or --method no-avoid")
-    grid, rate, closest = fly(controller, args.reps, args.speed, args.distance, args.seed)
+    grid, rate, closest, motion = fly(controller, args.reps, args.speed, args.distance, args.seed)
+    controller.reset(len(grid) * args.reps)
+    _, _, _, idle = fly(controller, args.reps, args.speed, args.distance, args.seed, throw=False)
     print(f"{label}: one 0.3 m sphere at {args.speed} m/s from {args.distance} m, {args.reps} throws per azimuth")
     for g, r, c in zip(grid.tolist(), rate.tolist(), closest.tolist(), strict=True):
         print(f"  azimuth {g:5.0f} deg (0 = ahead, 90 = left): hit rate {r:4.2f}   mean closest approach {c:.2f} m")
+    print(
+        f"  with the throw: mean speed {motion['mean_speed']:.2f} m/s, at most {motion['max_offset']:.2f} m from "
+        f"the hover point; nothing thrown: {idle['mean_speed']:.2f} m/s, at most {idle['max_offset']:.2f} m"
+    )
     summary = {"checkpoint": label, "speed": args.speed, "reps": args.reps, "hit_rate": round(float(rate.mean()), 3),
                "hit_rate_by_azimuth": dict(zip([int(g) for g in grid.tolist()], [round(x, 3) for x in rate.tolist()],
-                                               strict=True))}  # fmt: skip
+                                               strict=True)),
+               "speed_with_throw": round(motion["mean_speed"], 3), "speed_idle": round(idle["mean_speed"], 3),
+               "max_offset_with_throw": round(motion["max_offset"], 3),
+               "max_offset_idle": round(idle["max_offset"], 3)}  # fmt: skip
     print(json.dumps(summary))
 
 

@@ -210,9 +210,12 @@ def preset(name: str, method: str = "fly360", **changes: Any) -> TrainConfig:
     if name == "paper":
         base.update(device="cuda", render_backend="torch", grad_checkpoint=True, val_every=100)
     elif name == "quick":
+        # throws the drone can dodge, homing on it until their last 2-3.5 m: straight throws from a few metres
+        # taught the CPU runs to wander about blind (docs/training.md, fifth session)
         base.update(
-            policy_overrides=quick_net, iterations=800, batch_size=16, rollout_steps=128, val_every=50,
+            policy_overrides=quick_net, iterations=1000, batch_size=16, rollout_steps=128, val_every=50,
             val_batch=16, val_steps=225, checkpoint_minutes=3.0, threads=1, episode_mix=(0.7, 0.15, 0.15),
+            launch_count=(2, 4), launch_speed=(2.0, 4.5), launch_distance=(5.0, 9.0), launch_homing=(2.0, 3.5),
         )  # fmt: skip
     else:
         base.update(
