@@ -102,7 +102,6 @@ def main() -> None:
     else:
         ap.error("give a checkpoint directory or --method no-avoid")
     grid, rate, closest, motion = fly(controller, args.reps, args.speed, args.distance, args.seed)
-    controller.reset(len(grid) * args.reps)
     _, _, _, idle = fly(controller, args.reps, args.speed, args.distance, args.seed, throw=False)
     print(f"{label}: one 0.3 m sphere at {args.speed} m/s from {args.distance} m, {args.reps} throws per azimuth")
     for g, r, c in zip(grid.tolist(), rate.tolist(), closest.tolist(), strict=True):

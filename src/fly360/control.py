@@ -132,14 +132,21 @@ class GoalTracker:
         return u, heading_velocity(s)
 
 
+def acceleration_command(state: DroneState, accel: Tensor, k: float) -> tuple[Tensor, Tensor]:
+    """``(u, v_hat)`` that make the simulator command exactly the world-frame ``accel`` ``(B, 3)``:
+    ``v_hat`` is the true heading-frame velocity and ``u = v_hat + accel / k``, so ``k (u - v_hat) = accel``."""
+    v_hat = heading_velocity(state)
+    return v_hat + world_to_heading(accel, state.yaw) / k, v_hat
+
+
 class CircleTracker:
     """``circling`` reference: blind to obstacles, it flies a horizontal circle around the goal.
 
     Spheres are thrown at where the drone would be if it flew straight on (``fly360.sim.obstacles.launch_toward``),
     so a drone that keeps turning is missed by many of them without seeing anything. This reference measures how
     much of a benchmark setting's success rate motion alone buys. Per environment, a set point runs round the
-    goal at ``speed``; the commanded acceleration (issued like the oracle's, ``u = v + a / k``) is its
-    centripetal acceleration plus a PD pull onto it (``gain`` per s on position and velocity errors).
+    goal at ``speed``; the commanded acceleration (:func:`acceleration_command`) is its centripetal acceleration
+    plus a PD pull onto it (``gain`` per s on position and velocity errors).
     """
 
     def __init__(self, radius: float = 0.6, speed: float = 0.9, gain: float = 2.0, k: float = 1.0) -> None:
@@ -160,8 +167,7 @@ class CircleTracker:
         position_error = situation.goal + self.radius * radial - s.p
         velocity_error = self.speed * tangent - s.v
         accel = -omega * self.speed * radial + self.gain * (position_error + velocity_error)
-        v_hat = heading_velocity(s)
-        return v_hat + world_to_heading(accel, s.yaw) / self.k, v_hat  # the simulator commands exactly accel
+        return acceleration_command(s, accel, self.k)
 
 
 @dataclass
@@ -246,5 +252,4 @@ class OracleController:
         acc[:, 2] = acc[:, 2] + torch.where(gap < s.static_range, floor, torch.zeros_like(floor))
         norm = torch.linalg.norm(acc, dim=-1, keepdim=True)
         acc = acc * (s.max_acceleration / norm.clamp_min(1e-9)).clamp(max=1.0)
-        vh = heading_velocity(st)
-        return vh + world_to_heading(acc, st.yaw) / self.k, vh
+        return acceleration_command(st, acc, self.k)
