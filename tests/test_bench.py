@@ -274,3 +274,39 @@ def test_fast_policy_path_is_recorded_and_flies_like_the_exact_network(tmp_path)
     p_fast = np.load(tmp_path / "fast" / "episodes.npz")["p"]
     p_exact = np.load(tmp_path / "exact" / "episodes.npz")["p"]
     assert np.abs(p_fast - p_exact).max() < 1e-2
+
+
+def _load_bench_script(name: str):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parents[1] / "bench" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"bench_{name}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_contact_geometry_tells_fleeing_from_sideways_contacts():
+    geometry = _load_bench_script("contact_geometry")
+    t, dt = 20, 1.0 / 15.0
+    time = np.arange(t)[:, None] * dt
+    p = np.zeros((t, 2, 3))
+    v = np.zeros((t, 2, 3))
+    p[:, 0, 0], v[:, 0, 0] = 2.0 * time[:, 0], 2.0  # trial 0 flees along +x at 2 m/s ...
+    p[:, 1, 1], v[:, 1, 1] = 1.0 * time[:, 0], 1.0  # trial 1 steps sideways (+y) at 1 m/s
+    spheres = np.zeros((t, 2, 2, 3))
+    spheres[:, :, 0, 0] = -1.0 + 2.5 * time  # ... from a sphere flying +x at 2.5 m/s; the other one far away
+    spheres[:, :, 1] = [30.0, 30.0, 30.0]
+    hit = np.zeros((t, 2), bool)
+    hit[10:13, 0] = True  # one contact of three steps, then a second one
+    hit[15:17, 0] = True
+    hit[5, 1] = True
+    record = {"hit": hit, "p": p, "v": v, "goal": np.zeros((t, 2, 3)), "obstacles": spheres}
+    rows = geometry.contacts(type("Result", (), {"record": record})())
+    assert [(r["trial"], round(r["t"] * 15)) for r in rows] == [(1, 5), (0, 10), (0, 15)]
+    assert [r["along"] for r in rows] == pytest.approx([0.0, 2.0, 2.0], abs=1e-6)
+    assert rows[1]["sphere_speed"] == pytest.approx(2.5)
+    shares = geometry.shares(rows)
+    assert shares["fleeing_share"] == pytest.approx(2 / 3, abs=1e-3)
+    assert shares["sideways_share"] == pytest.approx(1 / 3, abs=1e-3)
