@@ -10,6 +10,7 @@ from fly360.policies import OBS_DIM, build
 from fly360.policies.inference import (
     PROJ_DTYPES,
     InferencePolicy,
+    bf16_linear_supported,
     bf16_supported,
     optimize_for_inference,
     park_sequence,
@@ -19,6 +20,14 @@ from fly360.policies.inference import (
 
 ACTION_TOL = 1e-2  # m/s, on actions with an RMS of 2 m/s
 needs_bf16 = pytest.mark.skipif(not bf16_supported(), reason="CPU has no native bf16 (AVX512-BF16/AMX)")
+needs_bf16_linear = pytest.mark.skipif(not bf16_linear_supported(), reason="oneDNN packs no bf16 linear on this CPU")
+
+
+def _proj_param(conv_dtype: str, proj_dtype: str):
+    marks = [needs_bf16] if conv_dtype == "bfloat16" else []
+    if proj_dtype == "bfloat16":
+        marks.append(needs_bf16_linear)
+    return pytest.param(conv_dtype, proj_dtype, marks=marks)
 
 
 def _random_sequence(policy, steps: int, batch: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
@@ -66,7 +75,7 @@ def test_fp32_fast_path_equals_the_network(name, overrides, batch):
 
 @pytest.mark.parametrize(
     ("conv_dtype", "proj_dtype"),
-    [("float32", p) for p in PROJ_DTYPES] + [pytest.param("bfloat16", p, marks=needs_bf16) for p in PROJ_DTYPES],
+    [_proj_param(c, p) for c in ("float32", "bfloat16") for p in PROJ_DTYPES],
 )
 def test_reduced_precision_action_error_is_bounded(park_policy, conv_dtype, proj_dtype):
     """Actions of the park flight (RMS 2 m/s) within 1e-2 m/s of the fp32 network at every step."""
@@ -126,3 +135,12 @@ def test_bad_requests_are_refused():
         optimize_for_inference(build("zhang2025-cnn"), proj_dtype="int4")
     with pytest.raises(Fly360Error, match="conv_dtype"):
         optimize_for_inference(build("zhang2025-cnn"), conv_dtype="float64")
+
+
+def test_a_bf16_projection_on_a_cpu_that_cannot_pack_it_is_refused_by_name(monkeypatch):
+    import fly360.policies.inference as inference
+
+    monkeypatch.setattr(inference, "bf16_linear_supported", lambda: False)  # what an AVX2-only CPU reports
+    with pytest.raises(Fly360Error, match="proj_dtype 'bfloat16' needs .*AVX-512.*use 'float16' or 'int8'"):
+        optimize_for_inference(build("zhang2025-cnn"), "float32", "bfloat16")
+    assert isinstance(optimize_for_inference(build("zhang2025-cnn"), "float32", "int8"), InferencePolicy)

@@ -24,6 +24,7 @@ The accuracy cost (action vs the fp32 policy over a recurrent sequence) is check
 from __future__ import annotations
 
 import copy
+import functools
 import warnings
 from typing import Literal
 
@@ -136,6 +137,19 @@ class _ConvStage(nn.Module):
         xc = x.permute(0, 3, 1, 2).to(self.weight.dtype)  # a channels-last view, no copy
         y = torch.ops.mkldnn._convolution_pointwise(xc, self.weight, self.bias, *self.args, self.attr, self.scalars, "")
         return y.permute(0, 2, 3, 1).contiguous()  # no-op: oneDNN keeps channels-last
+
+
+@functools.cache
+def bf16_linear_supported() -> bool:
+    """Whether oneDNN can pack a bf16 linear weight here: it needs AVX-512 (BW, VL, DQ) or AVX-NE-CONVERT, not
+    native bf16 arithmetic, so an AVX-512 CPU without AVX512-BF16 has it and an AVX2-only CPU does not."""
+    if not torch.backends.mkldnn.is_available():
+        return False
+    try:
+        torch.ops.mkldnn._reorder_linear_weight(torch.zeros(1, 1, dtype=torch.bfloat16), 1)
+    except RuntimeError:
+        return False
+    return True
 
 
 class _Projection(nn.Module):
@@ -262,6 +276,11 @@ def optimize_for_inference(
             raise Fly360Error(f"optimize_for_inference: {label} must be one of {', '.join(allowed)}, got {value!r}")
     if not torch.backends.mkldnn.is_available():
         raise Fly360Error("optimize_for_inference: this torch build has no oneDNN (mkldnn) support")
+    if proj_dtype == "bfloat16" and not bf16_linear_supported():
+        raise Fly360Error(
+            "optimize_for_inference: proj_dtype 'bfloat16' needs oneDNN's bf16 linear kernels (a CPU with AVX-512 "
+            "BW/VL/DQ or AVX-NE-CONVERT), which this CPU lacks; use 'float16' or 'int8' (the default)"
+        )
     if next(policy.parameters()).device.type != "cpu":
         raise Fly360Error("optimize_for_inference: the fast path is CPU-only; move the policy to the CPU first")
     with torch.no_grad(), warnings.catch_warnings():
