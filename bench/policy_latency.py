@@ -32,7 +32,7 @@ from torch import nn
 from fly360.policies import OBS_DIM, Policy, build, list_policies
 from fly360.policies.export import _Step  # the step graph that ONNX export traces
 from fly360.policies.inference import (
-    bf16_linear_supported,
+    bf16_packing_supported,
     optimize_for_inference,
     park_sequence,
     rescale_to_unit_activations,
@@ -123,7 +123,7 @@ FAST_PATH: dict[str, Callable[[Policy], Callable]] = {
         )
         for c in ("fp32", "bf16")
         for p in ("fp32", "fp16", "bf16", "int8")
-        if p != "bf16" or bf16_linear_supported()  # oneDNN packs no bf16 linear on an AVX2-only CPU
+        if "bf16" not in (c, p) or bf16_packing_supported()  # oneDNN packs no bf16 weights on an AVX2-only CPU
     },
 }
 

@@ -10,7 +10,7 @@ from fly360.policies import OBS_DIM, build
 from fly360.policies.inference import (
     PROJ_DTYPES,
     InferencePolicy,
-    bf16_linear_supported,
+    bf16_packing_supported,
     bf16_supported,
     optimize_for_inference,
     park_sequence,
@@ -20,13 +20,13 @@ from fly360.policies.inference import (
 
 ACTION_TOL = 1e-2  # m/s, on actions with an RMS of 2 m/s
 needs_bf16 = pytest.mark.skipif(not bf16_supported(), reason="CPU has no native bf16 (AVX512-BF16/AMX)")
-needs_bf16_linear = pytest.mark.skipif(not bf16_linear_supported(), reason="oneDNN packs no bf16 linear on this CPU")
+needs_bf16_packing = pytest.mark.skipif(not bf16_packing_supported(), reason="oneDNN packs no bf16 linear on this CPU")
 
 
 def _proj_param(conv_dtype: str, proj_dtype: str):
     marks = [needs_bf16] if conv_dtype == "bfloat16" else []
     if proj_dtype == "bfloat16":
-        marks.append(needs_bf16_linear)
+        marks.append(needs_bf16_packing)
     return pytest.param(conv_dtype, proj_dtype, marks=marks)
 
 
@@ -137,10 +137,12 @@ def test_bad_requests_are_refused():
         optimize_for_inference(build("zhang2025-cnn"), conv_dtype="float64")
 
 
-def test_a_bf16_projection_on_a_cpu_that_cannot_pack_it_is_refused_by_name(monkeypatch):
+def test_bf16_on_a_cpu_that_cannot_pack_it_is_refused_by_name(monkeypatch):
     import fly360.policies.inference as inference
 
-    monkeypatch.setattr(inference, "bf16_linear_supported", lambda: False)  # what an AVX2-only CPU reports
+    monkeypatch.setattr(inference, "bf16_packing_supported", lambda: False)  # what an AVX2-only CPU reports
     with pytest.raises(Fly360Error, match="proj_dtype 'bfloat16' needs .*AVX-512.*use 'float16' or 'int8'"):
         optimize_for_inference(build("zhang2025-cnn"), "float32", "bfloat16")
+    with pytest.raises(Fly360Error, match="conv_dtype 'bfloat16' needs .*AVX-512.*use 'float32'"):
+        optimize_for_inference(build("zhang2025-cnn"), "bfloat16", "int8")
     assert isinstance(optimize_for_inference(build("zhang2025-cnn"), "float32", "int8"), InferencePolicy)

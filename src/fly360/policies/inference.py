@@ -140,9 +140,10 @@ class _ConvStage(nn.Module):
 
 
 @functools.cache
-def bf16_linear_supported() -> bool:
-    """Whether oneDNN can pack a bf16 linear weight here: it needs AVX-512 (BW, VL, DQ) or AVX-NE-CONVERT, not
-    native bf16 arithmetic, so an AVX-512 CPU without AVX512-BF16 has it and an AVX2-only CPU does not."""
+def bf16_packing_supported() -> bool:
+    """Whether oneDNN can pack bf16 weights (convolution or linear) here: it needs AVX-512 (BW, VL, DQ) or
+    AVX-NE-CONVERT, not native bf16 arithmetic, so an AVX-512 CPU without AVX512-BF16 has it (bf16 emulated)
+    and an AVX2-only CPU does not."""
     if not torch.backends.mkldnn.is_available():
         return False
     try:
@@ -276,11 +277,15 @@ def optimize_for_inference(
             raise Fly360Error(f"optimize_for_inference: {label} must be one of {', '.join(allowed)}, got {value!r}")
     if not torch.backends.mkldnn.is_available():
         raise Fly360Error("optimize_for_inference: this torch build has no oneDNN (mkldnn) support")
-    if proj_dtype == "bfloat16" and not bf16_linear_supported():
-        raise Fly360Error(
-            "optimize_for_inference: proj_dtype 'bfloat16' needs oneDNN's bf16 linear kernels (a CPU with AVX-512 "
-            "BW/VL/DQ or AVX-NE-CONVERT), which this CPU lacks; use 'float16' or 'int8' (the default)"
-        )
+    for label, value, instead in (
+        ("conv_dtype", conv_dtype, "'float32'"),
+        ("proj_dtype", proj_dtype, "'float16' or 'int8'"),
+    ):
+        if value == "bfloat16" and not bf16_packing_supported():
+            raise Fly360Error(
+                f"optimize_for_inference: {label} 'bfloat16' needs oneDNN's bf16 kernels (a CPU with AVX-512 "
+                f"BW/VL/DQ or AVX-NE-CONVERT), which this CPU lacks; use {instead}"
+            )
     if next(policy.parameters()).device.type != "cpu":
         raise Fly360Error("optimize_for_inference: the fast path is CPU-only; move the policy to the CPU first")
     with torch.no_grad(), warnings.catch_warnings():
