@@ -20,20 +20,20 @@ import json
 
 import numpy as np
 
+from fly360.bench.metrics import contact_onsets
 from fly360.bench.protocol import Run, Setting, run
 from fly360.tasks import TaskSpec
+from fly360.tasks.episode import RATE  # Hz, the benchmark's control rate
 
-RATE = 15.0  # Hz, the benchmark's control rate
 NEAR = 2.5  # m: "another sphere near" within this distance
 
 
 def contacts(result: Run) -> list[dict[str, float]]:
     """One row per contact onset of ``result`` (its recorded ``hit``, ``p``, ``v``, ``goal`` and ``obstacles``)."""
     rec = result.record
-    hit, p, v, goal, spheres = rec["hit"].astype(bool), rec["p"], rec["v"], rec["goal"], rec["obstacles"]
-    onset = hit & ~np.vstack([np.zeros((1, hit.shape[1]), bool), hit[:-1]])
+    p, v, goal, spheres = rec["p"], rec["v"], rec["goal"], rec["obstacles"]
     rows = []
-    for t, b in zip(*np.nonzero(onset), strict=True):
+    for t, b in zip(*np.nonzero(contact_onsets(rec["hit"])), strict=True):
         k = int(np.argmin(np.linalg.norm(spheres[t, b] - p[t, b], axis=-1)))
         back = max(t - 3, 0)
         sphere_v = (spheres[t, b, k] - spheres[back, b, k]) * RATE / max(t - back, 1)

@@ -20,7 +20,7 @@ from fly360.policies.inference import (
 
 ACTION_TOL = 1e-2  # m/s, on actions with an RMS of 2 m/s
 needs_bf16 = pytest.mark.skipif(not bf16_supported(), reason="CPU has no native bf16 (AVX512-BF16/AMX)")
-needs_bf16_packing = pytest.mark.skipif(not bf16_packing_supported(), reason="oneDNN packs no bf16 linear on this CPU")
+needs_bf16_packing = pytest.mark.skipif(not bf16_packing_supported(), reason="oneDNN packs no bf16 weights on this CPU")
 
 
 def _proj_param(conv_dtype: str, proj_dtype: str):

@@ -10,6 +10,13 @@ from __future__ import annotations
 import numpy as np
 
 
+def contact_onsets(hit: np.ndarray) -> np.ndarray:
+    """``hit`` ``(T, ...)`` bool -> the same shape, true at the first step of each run of in-collision steps
+    (one per separate contact)."""
+    hit = np.asarray(hit, bool)
+    return hit & ~np.concatenate([np.zeros((1, *hit.shape[1:]), bool), hit[:-1]])
+
+
 def episode_metrics(hit: np.ndarray, dt: np.ndarray, p: np.ndarray, goal: np.ndarray, v: np.ndarray,
                     a: np.ndarray, clearance: np.ndarray, drone_radius: float) -> list[dict]:  # fmt: skip
     """Per-trial metrics.
@@ -22,12 +29,11 @@ def episode_metrics(hit: np.ndarray, dt: np.ndarray, p: np.ndarray, goal: np.nda
     """
     hit = np.asarray(hit, bool)
     dt = np.asarray(dt, np.float64)
-    onsets = hit[:1].astype(int).sum(0) + (hit[1:] & ~hit[:-1]).sum(0)
     jerk = np.diff(np.asarray(a, np.float64), axis=0) / dt[1:, :, None] if len(dt) > 1 else np.zeros((1, *a.shape[1:]))
     per = {
         "collided": hit.any(0),
         "collision_time": (dt * hit).sum(0),
-        "collisions": onsets,
+        "collisions": contact_onsets(hit).sum(0),
         "tracking_error": np.linalg.norm(np.asarray(p) - np.asarray(goal), axis=-1).mean(0),
         "min_clearance": np.maximum(np.asarray(clearance).min(0) - drone_radius, 0.0),
         "mean_speed": np.linalg.norm(np.asarray(v), axis=-1).mean(0),

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from fly360.bench.metrics import contact_onsets
 from fly360.bench.protocol import load_results
 from fly360.cameras import erp_rig
 from fly360.errors import Fly360Error
@@ -87,7 +88,7 @@ def plot_run(run_dir: str | Path, out: str | Path) -> Path:
         draw_world(ax, scene, layout)
         p, hit = rec["p"][:, i], rec["hit"][:, i]
         ax.plot(p[:, 0], p[:, 1], "-", color="black", lw=0.8)
-        onset = hit & ~np.concatenate([[False], hit[:-1]])
+        onset = contact_onsets(hit)
         ax.plot(p[onset, 0], p[onset, 1], "x", color="red", ms=7, mew=2)
         _limits(ax, scene, np.concatenate([p, np.array(layout["path"])]))
         ax.set_title(f"trial {i}: CT {ep['collision_time']:.2f} s, {ep['collisions']} hits", fontsize=8)
@@ -197,7 +198,7 @@ def _frames(run_dir: str | Path, doc: dict, rec: dict[str, np.ndarray], episode:
     fig.canvas.draw()  # static parts once; each frame restores them and redraws only the moving artists
     background = fig.canvas.copy_from_bbox(fig.bbox)
     hit = rec["hit"][:, episode]
-    onset = hit & ~np.concatenate([[False], hit[:-1]])
+    onset = contact_onsets(hit)
     t = np.cumsum(rec["dt"][:, episode])
     ct = np.cumsum(rec["dt"][:, episode] * hit)
     head = f"{doc['setting']['label']} {doc['setting']['method']} trial {episode}"
