@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 
 from fly360.train.losses import LossWeights, causal_moving_average, rollout_loss
@@ -69,3 +70,19 @@ def test_weights_scale_terms() -> None:
     doubled = rollout_loss(**r, weights=LossWeights(avoid=3.0, tracking=0.0))
     assert torch.isclose(doubled["avoid"], 2 * base["avoid"])
     assert doubled["tracking"] == 0
+
+
+def test_path_term_is_off_by_default_and_follows_its_formula() -> None:
+    r = _rollout()
+    assert rollout_loss(**r)["path"] == 0  # the paper's objective: no inputs needed
+    with pytest.raises(ValueError, match="path_clearance"):
+        rollout_loss(**r, weights=LossWeights(path=1.0))
+    g = torch.Generator().manual_seed(2)
+    shape = r["clearance"].shape
+    path = torch.randn(shape, generator=g, dtype=torch.float64)
+    path[::3] = math.inf  # no sphere due at those steps
+    speed = 4 * torch.rand(shape, generator=g, dtype=torch.float64)
+    terms = rollout_loss(**r, weights=LossWeights(path=0.7), path_clearance=path, path_speed=speed)
+    expected = 0.7 * float(((1 - path).clamp_min(0) ** 2 * speed.clamp_min(1.0)).mean())
+    assert math.isclose(terms["path"].item(), expected, rel_tol=1e-12) and expected > 0
+    assert torch.isclose(terms["total"], sum(v for k, v in terms.items() if k != "total"))

@@ -228,3 +228,45 @@ def test_bad_input_refused() -> None:
         clearance(torch.zeros(1, 3), torch.zeros(1, 3), batch, substeps=0)
     with pytest.raises(Fly360Error, match="p_prev"):
         clearance(torch.zeros(1, 3), torch.zeros(2, 3), batch)
+
+
+def test_path_clearance_against_dense_sampling_of_the_flight() -> None:
+    """Distance from the sphere's straight flight over the horizon, by sampling it densely; +inf when not due."""
+    from fly360.sim.clearance import path_clearance
+
+    g = torch.Generator().manual_seed(4)
+    b, k, horizon = 64, 3, 2.0
+    p = torch.randn(b, 3, generator=g, dtype=F64) * 3
+    centre = torch.randn(b, k, 3, generator=g, dtype=F64) * 3
+    velocity = torch.randn(b, k, 3, generator=g, dtype=F64) * 3
+    velocity[:, 2] = 0.0  # the third sphere is parked
+    radius = 0.2 + 0.3 * torch.rand(b, k, generator=g, dtype=F64)
+    dist, time = path_clearance(p, centre, velocity, radius, horizon)
+    t = torch.linspace(-1.0, 2 * horizon, 30001, dtype=F64)
+    flight = centre[:, :, None] + velocity[:, :, None] * t[:, None]  # (B, K, S, 3)
+    gap = torch.linalg.norm(p[:, None, None] - flight, dim=-1)
+    t_min = t[gap.argmin(-1)]
+    due = (t_min > 1e-3) & (t_min < horizon - 1e-3) & (torch.linalg.norm(velocity, dim=-1) > 0.1)
+    assert int(due.sum()) > 20 and int((~due).sum()) > 20
+    assert torch.allclose(dist[due], gap.min(-1).values[due] - radius[due], atol=1e-6)
+    assert torch.allclose(time[due], t_min[due], atol=1e-3)
+    clearly_not_due = (t_min < -1e-3) | (t_min > horizon + 1e-3) | (torch.linalg.norm(velocity, dim=-1) <= 0.1)
+    assert bool(torch.isinf(dist[clearly_not_due]).all()) and bool(torch.isinf(time[clearly_not_due]).all())
+
+
+def test_path_clearance_gradient_is_sideways_only() -> None:
+    """Fleeing along a sphere's flight leaves the clearance as it is; stepping aside raises it."""
+    from fly360.sim.clearance import path_clearance
+
+    centre = torch.zeros(1, 1, 3, dtype=F64)
+    velocity = torch.tensor([[[2.5, 0.0, 0.0]]], dtype=F64)
+    radius = torch.tensor([[0.3]], dtype=F64)
+    p = torch.tensor([[3.0, 0.2, -0.1]], dtype=F64, requires_grad=True)
+    dist, _ = path_clearance(p, centre, velocity, radius, 2.0)
+    dist.sum().backward()
+    assert p.grad[0, 0] == 0.0  # along the flight: no gradient
+    assert torch.allclose(p.grad[0, 1:], torch.tensor([0.2, -0.1], dtype=F64) / math.hypot(0.2, 0.1))
+    with torch.no_grad():
+        fled, _ = path_clearance(p + torch.tensor([1.0, 0, 0], dtype=F64), centre, velocity, radius, 2.0)
+        aside, _ = path_clearance(p + torch.tensor([0, 0.5, 0], dtype=F64), centre, velocity, radius, 2.0)
+    assert torch.allclose(fled, dist.detach()) and bool((aside > dist + 0.4).all())

@@ -24,7 +24,7 @@ from fly360.train.checkpoint import atomic_directory
 from fly360.train.config import PRESETS, TrainConfig, preset
 from fly360.train.episodes import GOAL, HOVER, MOVING, sample_episodes
 from fly360.train.losses import LossWeights, causal_moving_average, rollout_loss
-from fly360.train.rollout import batched_clearance, run_rollout
+from fly360.train.rollout import batched_clearance, run_rollout, thrown_path_clearance
 from fly360.train.trainer import Trainer, build_policy, lr_at, set_threads
 
 set_threads(1)
@@ -99,6 +99,15 @@ def test_bad_config_is_refused_with_a_hint() -> None:
         tiny(no_such_option=1)
     with pytest.raises(Fly360Error, match="renders the 'erp' rig"):
         build_policy(tiny(rig="cube"))
+
+
+def test_loss_weights_are_set_one_by_one_over_the_preset() -> None:
+    assert preset("quick").loss == preset("paper").loss == LossWeights()  # the paper's objective
+    cfg = preset("quick", loss={"path": 1.5, "avoid": 2.0})
+    assert (cfg.loss.path, cfg.loss.avoid, cfg.loss.collide) == (1.5, 2.0, LossWeights().collide)
+    assert cfg.replace(loss={"path": 0.5}).loss == dataclasses.replace(cfg.loss, path=0.5)  # as on --resume
+    with pytest.raises(Fly360Error, match="unknown loss weight"):
+        preset("quick", loss={"pth": 1.0})
 
 
 def test_cosine_schedule() -> None:
@@ -229,6 +238,24 @@ def test_homing_spheres_re_aim_at_a_drone_that_moved_until_their_last_metres() -
     assert torch.equal(after.sphere_velocity.gather(1, idx)[:, 0], before)  # within 2 m: it flies straight on
 
 
+def test_thrown_path_clearance_leaves_out_spheres_still_homing() -> None:
+    from fly360.sim import reset
+
+    cfg = tiny(launch_count=(1, 1), launch_distance=(6.0, 6.0), launch_homing=(3.0, 3.0))
+    ep = sample_episodes(cfg, np.random.default_rng(3), [41, 42], kinds=[HOVER] * 2)
+    state = dataclasses.replace(reset(ep.start, SimConfig(randomize=False)), t=torch.full((2,), 10.0))
+    thrown, launcher = ep.launcher.update(ep.scenes, state)  # thrown from 6 m at 1.5-6 m/s, dead at the drone
+    far_path, _ = thrown_path_clearance(state.p[None], [thrown], launcher, horizon=100.0)
+    assert bool(torch.isinf(far_path).all())  # 6 m away, still re-aiming
+    near = thrown.moved(torch.full((2,), 1.0) * (3.5 / launcher.speed[:, 0]))  # now 2.5 m away, flying straight
+    path, speed = thrown_path_clearance(state.p[None], [near], launcher, horizon=100.0)
+    radius = near.sphere_radius.gather(1, launcher.slots)[:, 0]
+    assert torch.allclose(path[0], -radius, atol=1e-4)  # on its path: the clearance is minus its radius
+    assert torch.allclose(speed[0], launcher.speed[:, 0])
+    straight = dataclasses.replace(launcher, homing=torch.zeros_like(launcher.homing))
+    assert bool(torch.isfinite(thrown_path_clearance(state.p[None], [thrown], straight, horizon=100.0)[0]).all())
+
+
 def test_batched_clearance_equals_per_step_calls() -> None:
     cfg = tiny()
     ep = sample_episodes(cfg, np.random.default_rng(1), [3, 4], kinds=[HOVER, HOVER], max_steps=10)
@@ -275,6 +302,15 @@ def test_truncated_windows_keep_the_loss_value_and_checkpointing_keeps_gradients
     assert ck.terms["total"] == pytest.approx(full.terms["total"], rel=1e-6)
     for a, p in zip(g_full, policy.parameters(), strict=True):
         assert torch.allclose(a, p.grad, rtol=1e-4, atol=1e-7)
+
+
+def test_path_term_reaches_the_policy_through_the_rollout() -> None:
+    cfg = tiny(rollout_steps=20, launch_count=(2, 2), launch_speed=(4.0, 4.0), launch_distance=(3.0, 3.0))
+    off, _ = _rollout(cfg)
+    on, grads = _rollout(cfg, weights=LossWeights(path=1.5))
+    assert off.terms["path"] == 0 and on.terms["path"] > 0
+    assert on.terms["avoid"] == pytest.approx(off.terms["avoid"], rel=1e-6)  # the same rollout, one more term
+    assert all(torch.isfinite(g).all() for g in grads)
 
 
 @pytest.mark.parametrize("yaw", ["fixed-random", "free"])

@@ -95,6 +95,8 @@ class TrainConfig:
         unknown = sorted(set(changes) - {f.name for f in fields(self)})
         if unknown:
             raise Fly360Error(f"unknown training option(s) {', '.join(unknown)}; options: {', '.join(field_names())}")
+        if "loss" in changes:
+            changes = {**changes, "loss": _with_loss_weights(self.loss, changes["loss"])}
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
@@ -122,6 +124,16 @@ class TrainConfig:
     def yaw_mode(self) -> str:
         """The simulator's yaw mode for this strategy."""
         return "fixed" if self.yaw == "fixed-random" else "track"
+
+
+def _with_loss_weights(current: LossWeights, change: LossWeights | dict[str, Any]) -> LossWeights:
+    """``change`` itself, or ``current`` with the weights a dict names (``--set 'loss={"path": 1.5}'``)."""
+    if not isinstance(change, dict):
+        return change
+    unknown = sorted(set(change) - set(current.as_dict()))
+    if unknown:
+        raise Fly360Error(f"unknown loss weight(s) {', '.join(unknown)}; weights: {', '.join(current.as_dict())}")
+    return dataclasses.replace(current, **change)
 
 
 def field_names() -> list[str]:
@@ -222,6 +234,8 @@ def preset(name: str, method: str = "fly360", **changes: Any) -> TrainConfig:
             policy_overrides=tiny_net, iterations=3, batch_size=2, rollout_steps=12, val_every=2, val_batch=2,
             val_steps=10, world_density=(0.3, 0.3), checkpoint_minutes=60.0, threads=1,
         )  # fmt: skip
+    if "loss" in changes:
+        changes = {**changes, "loss": _with_loss_weights(base.get("loss", LossWeights()), changes["loss"])}
     base.update(changes)
     try:
         return TrainConfig(**base)

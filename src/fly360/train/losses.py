@@ -15,7 +15,7 @@ from torch import Tensor
 
 @dataclass(frozen=True)
 class LossWeights:
-    """Coefficients of ``../shared/spec/paper-tables/training.csv``."""
+    """Coefficients of ``../shared/spec/paper-tables/training.csv`` (and one extra term, ``path``, off by default)."""
 
     tracking: float = 1.0
     avoid: float = 1.5
@@ -26,6 +26,11 @@ class LossWeights:
     velocity_prediction: float = 2.0
     moving_average_steps: int = 30
     min_approach_speed: float = 1.0  # v_to is clamped from below and carries no gradient
+    # not in the paper, off in every preset: clearance from the straight paths of thrown spheres due within
+    # path_horizon seconds (fly360.sim.clearance.path_clearance), weighted like avoid. 1.5 on the quick preset
+    # scored worse on the benchmark (docs/training.md, seventh session)
+    path: float = 0.0
+    path_horizon: float = 2.0
 
     def as_dict(self) -> dict[str, float]:
         return asdict(self)
@@ -54,6 +59,8 @@ def rollout_loss(
     dt: Tensor,
     weights: LossWeights = LossWeights(),
     context: int = 0,
+    path_clearance: Tensor | None = None,
+    path_speed: Tensor | None = None,
 ) -> dict[str, Tensor]:
     """Weighted loss terms of one rollout.
 
@@ -65,6 +72,8 @@ def rollout_loss(
     clearance: ``(T, B)`` distance to the nearest obstacle minus the episode's safety margin (``d``).
     approach_speed: ``(T, B)`` speed toward the nearest obstacle (clamped to >= 1 and detached here).
     dt: ``(T, B)`` or ``(T, 1)`` step durations, for the jerk.
+    path_clearance, path_speed: ``(T, B)`` sideways clearance (margin subtracted, ``+inf`` where none) from the
+    path of the most threatening thrown sphere, and that sphere's speed; needed when ``weights.path > 0``.
     """
     w = weights
     c = int(context)
@@ -81,6 +90,12 @@ def rollout_loss(
     previous = torch.cat([torch.zeros_like(acceleration[:1]), acceleration[:-1]])
     jerk = ((acceleration[c:] - previous[c:]) / dt[c:].unsqueeze(-1)).square().sum(-1).mean()
     vpred = (velocity_estimate[c:] - velocity[c:].detach()).square().sum(-1).mean()  # v is the target
+    path = torch.zeros((), dtype=velocity.dtype, device=velocity.device)
+    if w.path > 0:
+        if path_clearance is None or path_speed is None:
+            raise ValueError("weights.path > 0 needs path_clearance and path_speed")
+        speed = path_speed[c:].detach().clamp_min(w.min_approach_speed)
+        path = (F.relu(1.0 - path_clearance[c:]).square() * speed).mean()
     terms = {
         "tracking": w.tracking * tracking,
         "avoid": w.avoid * avoid,
@@ -88,6 +103,7 @@ def rollout_loss(
         "acceleration": w.acceleration * acc,
         "jerk": w.jerk * jerk,
         "velocity_prediction": w.velocity_prediction * vpred,
+        "path": w.path * path,
     }
     terms["total"] = sum(terms.values())
     return terms

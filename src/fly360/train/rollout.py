@@ -25,8 +25,9 @@ from fly360.control import PolicyController, Situation
 from fly360.geometry import heading_to_world
 from fly360.scene.primitives import SceneBatch
 from fly360.sim import DroneState, SimConfig, clearance, reset, sample_dt, step
+from fly360.sim.clearance import path_clearance
 from fly360.sim.views import target_velocity
-from fly360.train.episodes import KIND_NAMES, Episodes
+from fly360.train.episodes import KIND_NAMES, Episodes, Launcher
 from fly360.train.losses import LossWeights, rollout_loss
 
 CLEARANCE_CHUNK = 4096  # environments per batched clearance call (bounds its memory)
@@ -84,6 +85,28 @@ def batched_clearance(
         dist.append(cl.distance.reshape(e - s, b))
         approach.append(cl.approach_speed(v[s:e].reshape(n, 3)).reshape(e - s, b))
     return torch.cat(dist), torch.cat(approach)
+
+
+def thrown_path_clearance(
+    p: Tensor, scenes: list[SceneBatch], launcher: Launcher, horizon: float
+) -> tuple[Tensor, Tensor]:
+    """Sideways clearance ``(T, B)`` of drones ``p`` ``(T, B, 3)`` from the nearest path of a thrown sphere due
+    within ``horizon`` seconds, and that sphere's speed ``(T, B)``.
+
+    Spheres still homing (farther than their homing distance) are left out: they re-aim every step, so no
+    step aside gets out of their way yet.
+    """
+    idx = launcher.slots[..., None].expand(*launcher.slots.shape, 3)
+    centre = torch.stack([s.sphere_center.gather(1, idx) for s in scenes])  # (T, B, K, 3)
+    velocity = torch.stack([s.sphere_velocity.gather(1, idx) for s in scenes])
+    radius = torch.stack([s.sphere_radius.gather(1, launcher.slots) for s in scenes])
+    dist, _ = path_clearance(p, centre, velocity, radius, horizon)
+    homing = launcher.homing[None]
+    straight = (homing <= 0) | (torch.linalg.norm(p.detach()[:, :, None] - centre, dim=-1) <= homing)
+    dist = torch.where(straight & launcher.active[None], dist, torch.full_like(dist, torch.inf))
+    nearest = dist.argmin(-1, keepdim=True)
+    speed = torch.linalg.norm(velocity, dim=-1).gather(-1, nearest)[..., 0]
+    return dist.gather(-1, nearest)[..., 0], speed
 
 
 def yaw_command(state: DroneState, goal: Tensor) -> Tensor:
@@ -165,6 +188,9 @@ def run_rollout(
                 "approach_speed": approach, "acceleration": acc, "velocity_estimate": v_hat_world,
                 "dt": seq["dt"],
             }  # fmt: skip
+            if weights.path > 0:
+                path, path_speed = thrown_path_clearance(seq["p_next"], rec_scenes, launcher, weights.path_horizon)
+                cols.update(path_clearance=path - margin, path_speed=path_speed)
             c = 0
             if context is not None:
                 c = context["dt"].shape[0]
