@@ -22,7 +22,7 @@ from fly360.policies.base import OBS_DIM
 from fly360.sim import SimConfig, clearance
 from fly360.train.checkpoint import atomic_directory
 from fly360.train.config import PRESETS, TrainConfig, preset
-from fly360.train.episodes import GOAL, HOVER, MOVING, sample_episodes
+from fly360.train.episodes import GOAL, HOVER, MOVING, FixedThrows, sample_episodes
 from fly360.train.losses import LossWeights, causal_moving_average, rollout_loss
 from fly360.train.rollout import batched_clearance, run_rollout, thrown_path_clearance
 from fly360.train.trainer import Trainer, build_policy, lr_at, set_threads
@@ -196,10 +196,12 @@ def test_thrown_spheres_aimed_off_the_drone_pass_within_the_miss_range() -> None
     unit = v / torch.linalg.norm(v, dim=-1, keepdim=True)
     passing = torch.linalg.norm(torch.linalg.cross(ep.start[:, None] - c, unit, dim=-1), dim=-1)
     assert ((passing >= 0.3 - 1e-4) & (passing <= 0.6 + 1e-4)).all()
-    val = sample_episodes(cfg, np.random.default_rng(5), seeds, kinds=[HOVER] * 4, launch=(3, 2.5, 0.3, 8.0))
+    val = sample_episodes(cfg, np.random.default_rng(5), seeds, kinds=[HOVER] * 4, launch=FixedThrows(3, 2.5, 0.3, 8.0))
     assert not val.launcher.miss.any()  # validation throws aim like the benchmark's, from its distance
     assert torch.all(val.launcher.distance == 8.0)
-    drawn = sample_episodes(cfg, np.random.default_rng(5), seeds, kinds=[HOVER] * 4, launch=(3, 2.5, 0.3, None))
+    drawn = sample_episodes(
+        cfg, np.random.default_rng(5), seeds, kinds=[HOVER] * 4, launch=FixedThrows(3, 2.5, 0.3, None)
+    )
     lo, hi = cfg.launch_distance
     assert bool(((drawn.launcher.distance >= lo) & (drawn.launcher.distance <= hi)).all())
     assert torch.equal(drawn.launcher.directions, val.launcher.directions)  # one random stream either way

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -29,6 +30,15 @@ from fly360.train.config import TrainConfig
 
 HOVER, GOAL, MOVING = 0, 1, 2
 KIND_NAMES = ("hover", "goal", "moving")
+
+
+class FixedThrows(NamedTuple):
+    """Thrown spheres fixed for every episode (validation: the benchmark's hover setting)."""
+
+    count: int  # spheres per episode
+    speed: float  # m/s
+    radius: float  # m
+    distance: float | None  # start distance from the drone (m); None: drawn from ``cfg.launch_distance``
 
 
 @dataclass(frozen=True)
@@ -115,14 +125,13 @@ def sample_episodes(
     world_seeds: list[int],
     *,
     kinds: list[int] | None = None,
-    launch: tuple[int, float, float, float | None] | None = None,
+    launch: FixedThrows | None = None,
     max_steps: int | None = None,
 ) -> Episodes:
     """Episodes in the ``train`` worlds ``world_seeds`` (one per episode).
 
-    ``kinds`` forces the episode kinds (else drawn from ``cfg.episode_mix``); ``launch = (count, speed, radius,
-    distance)`` fixes the thrown spheres (validation: the benchmark's hover setting) instead of drawing them per
-    episode (``distance`` None: drawn from ``cfg.launch_distance`` all the same).
+    ``kinds`` forces the episode kinds (else drawn from ``cfg.episode_mix``); ``launch`` fixes the thrown
+    spheres instead of drawing them per episode.
     """
     b = len(world_seeds)
     mix = np.asarray(cfg.episode_mix, dtype=np.float64)
@@ -157,13 +166,14 @@ def sample_episodes(
         speed = _uniform(rng, cfg.launch_speed, (b, k_max))
         radius = _uniform(rng, cfg.launch_radius, (b, k_max))
     else:
-        k_max = max(1, launch[0])
-        count = np.full(b, launch[0])
-        speed = np.full((b, k_max), launch[1])
-        radius = np.full((b, k_max), launch[2])
+        launch = FixedThrows(*launch)
+        k_max = max(1, launch.count)
+        count = np.full(b, launch.count)
+        speed = np.full((b, k_max), launch.speed)
+        radius = np.full((b, k_max), launch.radius)
     distance = _uniform(rng, cfg.launch_distance, (b, k_max))  # drawn in any case: the stream stays the same
-    if launch is not None and launch[3] is not None:
-        distance = np.full((b, k_max), launch[3])
+    if launch is not None and launch.distance is not None:
+        distance = np.full((b, k_max), launch.distance)
     pause = _uniform(rng, cfg.launch_pause, (b, k_max))
     first = rng.uniform(0.0, 1.0, size=(b, k_max)) * (distance / speed)  # staggered first throws
     steps = max_steps or max(cfg.rollout_steps, cfg.val_steps)

@@ -28,7 +28,7 @@ from fly360.policies import Policy, build
 from fly360.sim import SimConfig
 from fly360.train.checkpoint import check_resumable, has_checkpoint, load_checkpoint, save_checkpoint
 from fly360.train.config import TrainConfig
-from fly360.train.episodes import GOAL, HOVER, sample_episodes, to_device
+from fly360.train.episodes import GOAL, HOVER, FixedThrows, sample_episodes, to_device
 from fly360.train.rollout import RolloutResult, run_rollout
 from fly360.train.runlog import RunLog, plot_run
 
@@ -177,7 +177,9 @@ class Trainer:
             n_goal = int(round(cfg.val_goal_share * n))
             kinds = [HOVER] * (n - n_goal) + [GOAL] * n_goal
             seeds = [10**9 + k for k in range(n)]
-            launch = (cfg.val_launch_count, cfg.val_launch_speed, cfg.val_launch_radius, cfg.val_launch_distance)
+            launch = FixedThrows(
+                cfg.val_launch_count, cfg.val_launch_speed, cfg.val_launch_radius, cfg.val_launch_distance
+            )
             ep = sample_episodes(cfg, rng, seeds, kinds=kinds, launch=launch, max_steps=cfg.val_steps)
             self._val_episodes = to_device(ep, self.device)
         return self._val_episodes
