@@ -73,6 +73,22 @@ class Launcher:
             nxt = torch.where(due, state.t[:, None] + flight + self.pause, self.next_launch)
         return scenes, replace(self, next_launch=nxt, throws=self.throws + due.long())
 
+    def thrown(self, scenes: SceneBatch) -> tuple[Tensor, Tensor, Tensor]:
+        """Centres ``(B, K, 3)``, velocities ``(B, K, 3)`` and radii ``(B, K)`` of this launcher's spheres."""
+        idx = self.slots[..., None].expand(*self.slots.shape, 3)
+        return (
+            scenes.sphere_center.gather(1, idx),
+            scenes.sphere_velocity.gather(1, idx),
+            scenes.sphere_radius.gather(1, self.slots),
+        )
+
+    def still_homing(self, offset: Tensor, velocity: Tensor) -> Tensor:
+        """``(..., B, K)`` bool: the spheres that re-aim at the drone, given ``offset`` (drone minus sphere centre)
+        and their velocities ``(..., B, K, 3)``: thrown, approaching and farther than their ``homing`` distance."""
+        approaching = (offset * velocity).sum(-1) > 0
+        far = torch.linalg.norm(offset, dim=-1) > self.homing
+        return self.active & (self.throws > 0) & (self.homing > 0) & approaching & far
+
     @torch.no_grad()
     def steer(self, scenes: SceneBatch, state: DroneState) -> SceneBatch:
         """Re-aim every approaching sphere farther than ``homing`` from the drone on an intercept course.
@@ -81,15 +97,12 @@ class Launcher:
         if it flew straight on), so training on such throws alone rewards moving about blind. A homing sphere
         flies straight only over its last ``homing`` metres: to be missed, the drone must get out of its way there.
         """
-        idx = self.slots[..., None].expand(*self.slots.shape, 3)
-        centre, velocity = scenes.sphere_center.gather(1, idx), scenes.sphere_velocity.gather(1, idx)
+        centre, velocity, _ = self.thrown(scenes)
         offset = state.p.detach()[:, None] - centre
-        distance = torch.linalg.norm(offset, dim=-1)
-        approaching = (offset * velocity).sum(-1) > 0
-        steer = self.active & (self.throws > 0) & approaching & (distance > self.homing)
+        steer = self.still_homing(offset, velocity)
         if not bool(steer.any()):
             return scenes
-        time_to_go = distance / self.speed
+        time_to_go = torch.linalg.norm(offset, dim=-1) / self.speed
         aim = offset + state.v.detach()[:, None] * time_to_go[..., None]
         heading = aim / torch.linalg.norm(aim, dim=-1, keepdim=True).clamp_min(1e-9)
         return set_spheres(scenes, self.slots, velocity=heading * self.speed[..., None], where=steer)

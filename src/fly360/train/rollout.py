@@ -96,14 +96,10 @@ def thrown_path_clearance(
     Spheres still homing (farther than their homing distance) are left out: they re-aim every step, so no
     step aside gets out of their way yet.
     """
-    idx = launcher.slots[..., None].expand(*launcher.slots.shape, 3)
-    centre = torch.stack([s.sphere_center.gather(1, idx) for s in scenes])  # (T, B, K, 3)
-    velocity = torch.stack([s.sphere_velocity.gather(1, idx) for s in scenes])
-    radius = torch.stack([s.sphere_radius.gather(1, launcher.slots) for s in scenes])
-    dist, _ = path_clearance(p, centre, velocity, radius, horizon)
-    homing = launcher.homing[None]
-    straight = (homing <= 0) | (torch.linalg.norm(p.detach()[:, :, None] - centre, dim=-1) <= homing)
-    dist = torch.where(straight & launcher.active[None], dist, torch.full_like(dist, torch.inf))
+    centre, velocity, radius = (torch.stack(x) for x in zip(*(launcher.thrown(s) for s in scenes), strict=True))
+    dist, _ = path_clearance(p, centre, velocity, radius, horizon)  # (T, B, K)
+    homing = launcher.still_homing(p.detach()[:, :, None] - centre, velocity)
+    dist = torch.where(homing, torch.full_like(dist, torch.inf), dist)
     nearest = dist.argmin(-1, keepdim=True)
     speed = torch.linalg.norm(velocity, dim=-1).gather(-1, nearest)[..., 0]
     return dist.gather(-1, nearest)[..., 0], speed
