@@ -10,7 +10,12 @@ flight ("along", m/s): about the drone's speed when it flees straight ahead of t
 moves sideways out of its path, negative when it moves into it. Also the drone's speed, how many spheres
 were within 2.5 m during the last second, and the distance from the hover point. A sphere thrown at
 2.5 m/s catches a drone that flees at up to 2 m/s; a sideways step of half a metre clears it.
-Ends with one JSON line (per-seed SR, contacts, and the median and shares of "along").
+
+Then, throw by throw (every flight that ended within the trial): the share of throws that hit, by the drone's
+speed when the sphere was thrown and by the elevation it came from. The benchmark aims each throw where the
+drone would be if it kept its velocity, so a drone at rest gets throws dead on it and a moving one gets
+intercept courses that miss if it turns.
+Ends with one JSON line (per-seed SR, contacts, the median and shares of "along", and the per-throw rates).
 """
 
 from __future__ import annotations
@@ -22,10 +27,13 @@ import numpy as np
 
 from fly360.bench.metrics import contact_onsets
 from fly360.bench.protocol import Run, Setting, run
+from fly360.scene.primitives import PAD_POSITION
 from fly360.tasks import TaskSpec
-from fly360.tasks.episode import RATE  # Hz, the benchmark's control rate
+from fly360.tasks.episode import DRONE_RADIUS, RATE  # RATE: Hz, the benchmark's control rate
 
 NEAR = 2.5  # m: "another sphere near" within this distance
+SPEED_BINS = (0.0, 0.25, 0.5, 1.0, 1.5, np.inf)  # m/s, drone speed at the throw
+ELEVATION_BINS = (-90.0, 5.0, 15.0, 25.0, 90.0)  # degrees above the drone the sphere comes from
 
 
 def contacts(result: Run) -> list[dict[str, float]]:
@@ -46,6 +54,49 @@ def contacts(result: Run) -> list[dict[str, float]]:
             "spheres_near": int(near.max()), "from_hover_point": float(np.linalg.norm(p[t, b] - goal[t, b])),
         })  # fmt: skip
     return rows
+
+
+def throws(record: dict[str, np.ndarray], contact_distance: float) -> list[dict[str, float]]:
+    """One row per complete flight of a launched sphere in ``record``: when it was thrown, the drone's speed
+    then, the elevation it came from, its closest approach (sampled per step) and whether that came within
+    ``contact_distance`` (sphere radius plus drone radius, plus a step's tolerance)."""
+    p, v, spheres = record["p"], record["v"], record["obstacles"]
+    parked = np.abs(spheres).max(-1) > PAD_POSITION / 10  # (T, B, K)
+    rows = []
+    for t0, b, k in zip(*np.nonzero(parked[:-1] & ~parked[1:]), strict=True):
+        t0 += 1  # the first step in flight
+        landed = np.nonzero(parked[t0:, b, k])[0]
+        if len(landed) == 0:  # still flying when the trial ended
+            continue
+        flight = slice(t0, t0 + landed[0])
+        gap = np.linalg.norm(spheres[flight, b, k] - p[flight, b], axis=-1)
+        source = spheres[t0, b, k] - p[t0, b]
+        rows.append({
+            "trial": int(b), "t": float(t0 / RATE), "speed_at_throw": float(np.linalg.norm(v[t0, b])),
+            "elevation": float(np.degrees(np.arcsin(source[2] / max(float(np.linalg.norm(source)), 1e-9)))),
+            "closest": float(gap.min()), "hit": bool(gap.min() < contact_distance),
+        })  # fmt: skip
+    return rows
+
+
+def throw_rates(rows: list[dict[str, float]]) -> dict[str, object]:
+    """Share of throws that hit, overall and by the drone's speed at the throw and the sphere's elevation."""
+    if not rows:
+        return {}
+    hit = np.array([r["hit"] for r in rows])
+
+    def by(name: str, edges: tuple[float, ...]) -> dict[str, list[float]]:
+        x = np.array([r[name] for r in rows])
+        out = {}
+        for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+            sel = (x >= lo) & (x < hi)
+            if sel.any():
+                out[f"{lo:g}-{hi:g}"] = [int(sel.sum()), round(float(hit[sel].mean()), 4)]
+        return out
+
+    return {"throws": len(rows), "throw_hit_rate": round(float(hit.mean()), 4),
+            "by_speed_at_throw": by("speed_at_throw", SPEED_BINS),
+            "by_elevation": by("elevation", ELEVATION_BINS)}  # fmt: skip
 
 
 def shares(rows: list[dict[str, float]]) -> dict[str, float]:
@@ -75,21 +126,28 @@ def main() -> None:
     ap.add_argument("--trials", type=int, default=10)
     args = ap.parse_args()
     spec = TaskSpec(args.task, args.env, objects=args.objects, speed=args.speed)
-    per_seed, rows = [], []
+    per_seed, rows, flights = [], [], []
+    contact_distance = spec.resolved().radius + DRONE_RADIUS + 0.05  # + a step's tolerance of the sampling
     for seed in (int(s) for s in args.seeds.split(",")):
         result = run(Setting(spec, method=args.method, checkpoint=args.checkpoint, trials=args.trials, seed=seed))
         found = contacts(result)
         rows += found
+        flights += throws(result.record, contact_distance)
         per_seed.append({"seed": seed, "successes": result.summary["successes"], "contacts": len(found)})
         print(result.line(), flush=True)
     summary = {"checkpoint": args.checkpoint, "setting": result.setting.label(), "per_seed": per_seed,
                "successes": sum(s["successes"] for s in per_seed), "trials": args.trials * len(per_seed),
-               "contacts": len(rows), **shares(rows)}  # fmt: skip
+               "contacts": len(rows), **shares(rows), **throw_rates(flights)}  # fmt: skip
     if rows:
         print(f"{len(rows)} contacts: along the sphere's flight median {summary['along_median']:.2f} m/s, fleeing "
               f"(> 1 m/s) {summary['fleeing_share']:.0%}, sideways (|along| < 0.5) {summary['sideways_share']:.0%}, "
               f"into it (< -0.5) {summary['into_share']:.0%}; drone speed median {summary['speed_median']:.2f} m/s, "
               f"another sphere near in {summary['another_sphere_near_share']:.0%}")  # fmt: skip
+    if flights:
+        print(f"{summary['throws']} complete throws, {summary['throw_hit_rate']:.2%} of them hit")
+        for title, key in (("the drone's speed at the throw (m/s)", "by_speed_at_throw"),
+                           ("the elevation they came from (degrees)", "by_elevation")):  # fmt: skip
+            print(f"  by {title}: " + ", ".join(f"{k}: {n} throws, {r:.2%}" for k, (n, r) in summary[key].items()))
     print(json.dumps(summary))
 
 

@@ -310,3 +310,29 @@ def test_contact_geometry_tells_fleeing_from_sideways_contacts():
     shares = geometry.shares(rows)
     assert shares["fleeing_share"] == pytest.approx(2 / 3, abs=1e-3)
     assert shares["sideways_share"] == pytest.approx(1 / 3, abs=1e-3)
+
+
+def test_contact_geometry_counts_throws_by_speed_at_throw_and_elevation():
+    geometry = _load_bench_script("contact_geometry")
+    t, rate = 60, 15.0
+    time = np.arange(t) / rate
+    p, v = np.zeros((t, 2, 3)), np.zeros((t, 2, 3))
+    v[:, 1, 1] = 0.8  # trial 1 drifts along +y (its position is not what is tested)
+    spheres = np.full((t, 2, 1, 3), 1.0e5)
+    flight = slice(5, 45)  # thrown at step 5, parked again at step 45
+    fly = time[flight] - time[5]
+    spheres[flight, 0, 0] = np.stack([4.0 - 2.5 * fly, 0 * fly, 0 * fly], -1)  # level, through trial 0's drone
+    elevation = np.radians(30.0)  # trial 1: from 30 degrees up, passing 1 m to the side
+    spheres[flight, 1, 0] = np.stack([np.cos(elevation) * (4 - 2.5 * fly), np.ones_like(fly),
+                                      np.sin(elevation) * (4 - 2.5 * fly)], -1)  # fmt: skip
+    spheres[50:, 0, 0] = [3.0, 0.0, 0.0]  # thrown again at step 50, still in flight at the end: left out
+    rows = geometry.throws({"p": p, "v": v, "obstacles": spheres}, contact_distance=0.5)
+    assert [(r["trial"], round(r["t"] * rate)) for r in rows] == [(0, 5), (1, 5)]
+    assert [r["hit"] for r in rows] == [True, False]
+    assert rows[1]["closest"] == pytest.approx(1.0, abs=1e-6)
+    assert [r["elevation"] for r in rows] == pytest.approx([0.0, 30.0 * 4 / np.hypot(4, 1)], abs=2.0)
+    assert [r["speed_at_throw"] for r in rows] == pytest.approx([0.0, 0.8])
+    rates = geometry.throw_rates(rows)
+    assert rates["throws"] == 2 and rates["throw_hit_rate"] == pytest.approx(0.5)
+    assert rates["by_speed_at_throw"] == {"0-0.25": [1, 1.0], "0.5-1": [1, 0.0]}
+    assert rates["by_elevation"] == {"-90-5": [1, 1.0], "25-90": [1, 0.0]}
