@@ -29,7 +29,7 @@ from fly360.bench.metrics import contact_onsets
 from fly360.bench.protocol import Run, Setting, run
 from fly360.scene.primitives import PAD_POSITION
 from fly360.tasks import TaskSpec
-from fly360.tasks.episode import DRONE_RADIUS, RATE  # RATE: Hz, the benchmark's control rate
+from fly360.tasks.episode import RATE  # Hz, the benchmark's control rate
 
 NEAR = 2.5  # m: "another sphere near" within this distance
 SPEED_BINS = (0.0, 0.25, 0.5, 1.0, 1.5, np.inf)  # m/s, drone speed at the throw
@@ -56,11 +56,11 @@ def contacts(result: Run) -> list[dict[str, float]]:
     return rows
 
 
-def throws(record: dict[str, np.ndarray], contact_distance: float) -> list[dict[str, float]]:
-    """One row per complete flight of a launched sphere in ``record``: when it was thrown, the drone's speed
-    then, the elevation it came from, its closest approach (sampled per step) and whether that came within
-    ``contact_distance`` (sphere radius plus drone radius, plus a step's tolerance)."""
-    p, v, spheres = record["p"], record["v"], record["obstacles"]
+def throws(record: dict[str, np.ndarray]) -> list[dict[str, float]]:
+    """One row per complete flight of a launched sphere in ``record`` (``p``, ``v``, ``obstacles``, ``hit``):
+    when it was thrown, the drone's speed then, the elevation it came from, its closest approach (sampled per
+    step) and whether it hit: a step of its flight in collision with this sphere the nearest one."""
+    p, v, spheres, in_collision = record["p"], record["v"], record["obstacles"], record["hit"]
     parked = np.abs(spheres).max(-1) > PAD_POSITION / 10  # (T, B, K)
     rows = []
     for t0, b, k in zip(*np.nonzero(parked[:-1] & ~parked[1:]), strict=True):
@@ -69,12 +69,13 @@ def throws(record: dict[str, np.ndarray], contact_distance: float) -> list[dict[
         if len(landed) == 0:  # still flying when the trial ended
             continue
         flight = slice(t0, t0 + landed[0])
-        gap = np.linalg.norm(spheres[flight, b, k] - p[flight, b], axis=-1)
+        gaps = np.linalg.norm(spheres[flight, b] - p[flight, b, None], axis=-1)  # (steps, K)
+        hit = in_collision[flight, b] & (gaps.argmin(-1) == k)
         source = spheres[t0, b, k] - p[t0, b]
         rows.append({
             "trial": int(b), "t": float(t0 / RATE), "speed_at_throw": float(np.linalg.norm(v[t0, b])),
             "elevation": float(np.degrees(np.arcsin(source[2] / max(float(np.linalg.norm(source)), 1e-9)))),
-            "closest": float(gap.min()), "hit": bool(gap.min() < contact_distance),
+            "closest": float(gaps[:, k].min()), "hit": bool(hit.any()),
         })  # fmt: skip
     return rows
 
@@ -127,12 +128,11 @@ def main() -> None:
     args = ap.parse_args()
     spec = TaskSpec(args.task, args.env, objects=args.objects, speed=args.speed)
     per_seed, rows, flights = [], [], []
-    contact_distance = spec.resolved().radius + DRONE_RADIUS + 0.05  # + a step's tolerance of the sampling
     for seed in (int(s) for s in args.seeds.split(",")):
         result = run(Setting(spec, method=args.method, checkpoint=args.checkpoint, trials=args.trials, seed=seed))
         found = contacts(result)
         rows += found
-        flights += throws(result.record, contact_distance)
+        flights += throws(result.record)
         per_seed.append({"seed": seed, "successes": result.summary["successes"], "contacts": len(found)})
         print(result.line(), flush=True)
     summary = {"checkpoint": args.checkpoint, "setting": result.setting.label(), "per_seed": per_seed,

@@ -326,7 +326,10 @@ def test_contact_geometry_counts_throws_by_speed_at_throw_and_elevation():
     spheres[flight, 1, 0] = np.stack([np.cos(elevation) * (4 - 2.5 * fly), np.ones_like(fly),
                                       np.sin(elevation) * (4 - 2.5 * fly)], -1)  # fmt: skip
     spheres[50:, 0, 0] = [3.0, 0.0, 0.0]  # thrown again at step 50, still in flight at the end: left out
-    rows = geometry.throws({"p": p, "v": v, "obstacles": spheres}, contact_distance=0.5)
+    hit = np.zeros((t, 2), bool)
+    hit[20:23, 0] = True  # trial 0 in collision as its sphere passes
+    hit[52, 1] = True  # trial 1 hit by something after its sphere has been parked: not the throw's
+    rows = geometry.throws({"p": p, "v": v, "obstacles": spheres, "hit": hit})
     assert [(r["trial"], round(r["t"] * rate)) for r in rows] == [(0, 5), (1, 5)]
     assert [r["hit"] for r in rows] == [True, False]
     assert rows[1]["closest"] == pytest.approx(1.0, abs=1e-6)
