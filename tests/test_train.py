@@ -110,6 +110,19 @@ def test_loss_weights_are_set_one_by_one_over_the_preset() -> None:
         preset("quick", loss={"pth": 1.0})
 
 
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [({"avoid": -1.0}, "avoid must be a non-negative"), ({"collide": float("nan")}, "collide must be"),
+     ({"collide_sharpness": 0.0}, "collide_sharpness must be a positive"), ({"tracking": "1"}, "tracking must be"),
+     ({"moving_average_steps": 2.5}, "moving_average_steps must be an integer")],
+)  # fmt: skip
+def test_bad_loss_weights_are_refused_by_name(change: dict, message: str) -> None:
+    with pytest.raises(Fly360Error, match=message):
+        preset("quick", loss=change)
+    with pytest.raises(Fly360Error, match=message):  # a saved config is checked alike
+        TrainConfig.from_dict({**preset("quick").to_dict(), "loss": {**LossWeights().as_dict(), **change}})
+
+
 def test_cosine_schedule() -> None:
     cfg = tiny(iterations=101, lr=1e-3, lr_final_ratio=0.01)
     lrs = [lr_at(cfg, i) for i in range(101)]
