@@ -59,7 +59,8 @@ def contacts(result: Run) -> list[dict[str, float]]:
 def throws(record: dict[str, np.ndarray]) -> list[dict[str, float]]:
     """One row per complete flight of a launched sphere in ``record`` (``p``, ``v``, ``obstacles``, ``hit``):
     when it was thrown, the drone's speed then, the elevation it came from, its closest approach (sampled per
-    step) and whether it hit: a step of its flight in collision with this sphere the nearest one."""
+    step) and whether it hit: whether the drone was in collision at a step of its flight while this sphere
+    was the nearest one."""
     p, v, spheres, in_collision = record["p"], record["v"], record["obstacles"], record["hit"]
     parked = np.abs(spheres).max(-1) > PAD_POSITION / 10  # (T, B, K)
     rows = []
