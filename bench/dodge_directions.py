@@ -4,8 +4,11 @@
     python bench/dodge_directions.py runs/fly360/checkpoint/policy --speed 5 --reps 16
 
 A drone hovers at 1.5 m over open ground (no other obstacle), heading at a random yaw, simulator randomisation
-off. After one second of settling, one sphere of 0.3 m is thrown straight at it from ``--distance`` m, from an
-azimuth relative to the heading on a 30-degree grid (+-5 degrees jitter) and an elevation of 0-30 degrees,
+off. With ``--env park`` (or another benchmark env) it hovers instead at the hover points of the benchmark's
+worlds of ``--world-seed`` (throw i in world i mod 10, among its trees or buildings), and ``--randomize`` turns
+on the benchmark's simulator randomisation (wind, disturbances, dt jitter): the benchmark's conditions with one
+sphere at a time. After one second of settling, one sphere of 0.3 m is thrown straight at it from ``--distance`` m,
+from an azimuth relative to the heading on a 30-degree grid (+-5 degrees jitter) and an elevation of 0-30 degrees,
 and flies on for twice that distance (the benchmark's launcher: 8 m to the aim point, 16 m in all).
 A throw is a hit when the centres come closer than 0.45 m (sphere + drone radius). A heading-independent
 policy has the same hit rate in every row; ``no-avoid`` (``--method no-avoid``) shows the rate of a drone that
@@ -21,13 +24,16 @@ import argparse
 import json
 import math
 
+import numpy as np
 import torch
 
 from fly360.control import GoalTracker, PolicyController, RenderSettings, Situation
 from fly360.policies import load
 from fly360.scene.primitives import Scene, SceneBatch
-from fly360.sim import SimConfig, reset, step
+from fly360.sim import SimConfig, reset, sample_dt, step
 from fly360.sim.obstacles import add_spheres, set_spheres
+from fly360.tasks.episode import TaskBatch
+from fly360.tasks.spec import ENVS, TaskSpec
 
 DT = 1.0 / 15.0
 HIT = 0.45  # m, sphere radius 0.3 + drone radius 0.15
@@ -44,9 +50,19 @@ def throws(reps: int, seed: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tens
     return grid, az, el, yaw
 
 
+def hover_worlds(env: str | None, world_seed: int, n: int) -> tuple[list[Scene], torch.Tensor]:
+    """``n`` worlds and hover points: open ground at 1.5 m, or the benchmark's hover trials of ``env`` in turn."""
+    if env is None:
+        return [Scene()] * n, torch.tensor([[0.0, 0.0, 1.5]]).repeat(n, 1)
+    trials = TaskBatch(TaskSpec("hover", env=env, objects=0), 10, world_seed)
+    starts = torch.tensor(np.array([lay.start for lay in trials.layouts]), dtype=torch.float32)
+    return [trials.worlds[i % 10] for i in range(n)], starts[torch.arange(n) % 10]
+
+
 def fly(
-    controller, reps: int, speed: float, distance: float, seed: int, throw: bool = True
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict[str, float]]:
+    controller, reps: int, speed: float, distance: float, seed: int, throw: bool = True, *,
+    env: str | None = None, world_seed: int = 0, randomize: bool = False,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict[str, float]]:  # fmt: skip
     """Grid azimuths (deg), per-azimuth hit rate, mean closest approach (m) and how the drone moved.
 
     ``throw=False`` leaves the sphere parked: the same flight with nothing in sight, which tells a policy that
@@ -54,10 +70,11 @@ def fly(
     """
     grid, az, el, yaw = throws(reps, seed)
     n = len(az)
-    cfg = SimConfig(yaw_mode="fixed", randomize=False)
-    p0 = torch.tensor([[0.0, 0.0, 1.5]]).repeat(n, 1)
-    state = reset(p0, cfg, yaw=yaw)
-    scenes, slots = add_spheres(SceneBatch.from_scenes([Scene()] * n), 1, 0.3)
+    cfg = SimConfig(yaw_mode="fixed", randomize=randomize)
+    worlds, p0 = hover_worlds(env, world_seed, n)
+    gen = torch.Generator().manual_seed(seed)
+    state = reset(p0, cfg, yaw=yaw, generator=gen)
+    scenes, slots = add_spheres(SceneBatch.from_scenes(worlds), 1, 0.3)
     a = az + yaw
     d = torch.stack([torch.cos(el) * torch.cos(a), torch.cos(el) * torch.sin(a), torch.sin(el)], -1)
     goal, max_speed, radius = p0.clone(), torch.full((n,), 2.0), torch.full((n,), 0.2)
@@ -68,14 +85,15 @@ def fly(
     with torch.no_grad():
         for _ in range(15):  # settle with the sphere parked far away
             u, v_hat = controller.act(Situation(state, scenes, goal, max_speed, radius))
-            state = step(state, u, v_hat, None, DT, cfg)
+            state = step(state, u, v_hat, None, sample_dt(n, cfg, generator=gen), cfg, generator=gen)
         if throw:  # thrown from where the drone is now (it may have drifted while settling)
             centre, velocity = (state.p + distance * d)[:, None], (-speed * d)[:, None]
             scenes = set_spheres(scenes, slots, center=centre, velocity=velocity)
         for _ in range(steps):
             u, v_hat = controller.act(Situation(state, scenes, goal, max_speed, radius))
-            state = step(state, u, v_hat, None, DT, cfg)
-            scenes = scenes.moved(DT)
+            dt = sample_dt(n, cfg, generator=gen)
+            state = step(state, u, v_hat, None, dt, cfg, generator=gen)
+            scenes = scenes.moved(dt)
             centre = scenes.sphere_center[torch.arange(n), slots[:, 0]]
             closest = torch.minimum(closest, (centre - state.p).norm(dim=-1))
             speeds.append(state.v.norm(dim=-1))
@@ -93,6 +111,9 @@ def main() -> None:
     ap.add_argument("--speed", type=float, default=2.5, help="sphere speed, m/s")
     ap.add_argument("--distance", type=float, default=6.0, help="throw distance, m")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--env", choices=ENVS, default=None, help="hover in this benchmark env's worlds, not open ground")
+    ap.add_argument("--world-seed", type=int, default=0, help="the benchmark seed whose 10 hover worlds --env uses")
+    ap.add_argument("--randomize", action="store_true", help="the benchmark's simulator randomisation")
     args = ap.parse_args()
     torch.set_num_threads(1)
     if args.method == "no-avoid":
@@ -101,16 +122,22 @@ def main() -> None:
         controller, label = PolicyController(load(args.checkpoint).eval(), RenderSettings()), args.checkpoint
     else:
         ap.error("give a checkpoint directory or --method no-avoid")
-    grid, rate, closest, motion = fly(controller, args.reps, args.speed, args.distance, args.seed)
-    _, _, _, idle = fly(controller, args.reps, args.speed, args.distance, args.seed, throw=False)
-    print(f"{label}: one 0.3 m sphere at {args.speed} m/s from {args.distance} m, {args.reps} throws per azimuth")
+    where = {"env": args.env, "world_seed": args.world_seed, "randomize": args.randomize}
+    grid, rate, closest, motion = fly(controller, args.reps, args.speed, args.distance, args.seed, **where)
+    _, _, _, idle = fly(controller, args.reps, args.speed, args.distance, args.seed, throw=False, **where)
+    ground = f"the hover points of {args.env} seed {args.world_seed}" if args.env else "open ground"
+    print(
+        f"{label}: one 0.3 m sphere at {args.speed} m/s from {args.distance} m, {args.reps} throws per azimuth, "
+        f"over {ground}, randomisation {'on' if args.randomize else 'off'}"
+    )
     for g, r, c in zip(grid.tolist(), rate.tolist(), closest.tolist(), strict=True):
         print(f"  azimuth {g:5.0f} deg (0 = ahead, 90 = left): hit rate {r:4.2f}   mean closest approach {c:.2f} m")
     print(
         f"  with the throw: mean speed {motion['mean_speed']:.2f} m/s, at most {motion['max_offset']:.2f} m from "
         f"the hover point; nothing thrown: {idle['mean_speed']:.2f} m/s, at most {idle['max_offset']:.2f} m"
     )
-    summary = {"checkpoint": label, "speed": args.speed, "reps": args.reps, "hit_rate": round(float(rate.mean()), 3),
+    summary = {"checkpoint": label, **where, "speed": args.speed, "reps": args.reps,
+               "hit_rate": round(float(rate.mean()), 3),
                "hit_rate_by_azimuth": dict(zip([int(g) for g in grid.tolist()], [round(x, 3) for x in rate.tolist()],
                                                strict=True)),
                "speed_with_throw": round(motion["mean_speed"], 3), "speed_idle": round(idle["mean_speed"], 3),

@@ -339,3 +339,24 @@ def test_contact_geometry_counts_throws_by_speed_at_throw_and_elevation():
     assert rates["throws"] == 2 and rates["throw_hit_rate"] == pytest.approx(0.5)
     assert rates["by_speed_at_throw"] == {"0-0.25": [1, 1.0], "0.5-1": [1, 0.0]}
     assert rates["by_elevation"] == {"-90-5": [1, 1.0], "25-90": [1, 0.0]}
+
+
+def test_single_throw_test_hovers_at_the_benchmark_hover_points_of_an_env():
+    import torch
+
+    from fly360.control import GoalTracker
+    from fly360.tasks.episode import TaskBatch
+
+    dodge = _load_bench_script("dodge_directions")
+    open_worlds, open_starts = dodge.hover_worlds(None, 0, 3)
+    assert not any(w.spheres or w.boxes or w.cylinders for w in open_worlds)
+    assert torch.equal(open_starts, torch.tensor([[0.0, 0.0, 1.5]] * 3))
+    worlds, starts = dodge.hover_worlds("park", 2, 12)
+    bench = TaskBatch(TaskSpec("hover", env="park", objects=0), 10, 2)
+    assert worlds[3] is bench.worlds[3] and worlds[11] is bench.worlds[1]  # trial worlds in turn
+    assert torch.allclose(starts[11], torch.tensor(bench.layouts[1].start, dtype=torch.float32))
+    # a drone that does not react is hit by every throw there too; the benchmark's gusts push it about
+    _, rate, closest, still = dodge.fly(GoalTracker(), 1, 2.5, 8.0, 0, env="park", world_seed=2)
+    assert bool((rate == 1.0).all()) and bool((closest < dodge.HIT).all())
+    _, _, _, pushed = dodge.fly(GoalTracker(), 1, 2.5, 8.0, 0, env="park", world_seed=2, randomize=True)
+    assert still["mean_speed"] < 0.05 < pushed["mean_speed"]

@@ -253,6 +253,28 @@ def test_homing_spheres_re_aim_at_a_drone_that_moved_until_their_last_metres() -
     assert torch.equal(after.sphere_velocity.gather(1, idx)[:, 0], before)  # within 2 m: it flies straight on
 
 
+def test_homing_spheres_aimed_off_the_drone_keep_their_miss_distance_when_they_re_aim() -> None:
+    from fly360.sim import reset
+
+    seeds = [35, 36, 37]
+    cfg = tiny(launch_count=(2, 2), launch_distance=(6.0, 8.0), launch_homing=(2.0, 2.0), launch_miss=(0.3, 0.6))
+    ep = sample_episodes(cfg, np.random.default_rng(9), seeds, kinds=[HOVER] * 3)
+    state = dataclasses.replace(reset(ep.start, SimConfig(randomize=False)), t=torch.full((3,), 10.0))
+    scenes, launcher = ep.launcher.update(ep.scenes, state)
+    drawn = torch.linalg.norm(launcher.miss[0], dim=-1)  # each sphere's first throw
+    assert torch.equal(launcher.current_miss(), launcher.miss[0])
+    moved = dataclasses.replace(state, p=state.p + torch.tensor([0.0, 1.0, 0.5]))
+    steered, _ = launcher.update(scenes, moved)
+    idx = launcher.slots[..., None].expand(-1, -1, 3)
+    c, v = steered.sphere_center.gather(1, idx), steered.sphere_velocity.gather(1, idx)
+    unit = v / torch.linalg.norm(v, dim=-1, keepdim=True)
+    to_drone = moved.p[:, None] - c
+    passing = torch.linalg.norm(torch.linalg.cross(to_drone, unit, dim=-1), dim=-1)
+    assert torch.allclose(passing, drawn, atol=1e-4)  # re-aimed beside the drone that moved, as far as drawn
+    assert bool(((to_drone * unit).sum(-1) > 0).all())  # still coming at it
+    assert torch.allclose(torch.linalg.norm(v, dim=-1), launcher.speed, atol=1e-5)
+
+
 def test_thrown_path_clearance_leaves_out_spheres_still_homing() -> None:
     from fly360.sim import reset
 

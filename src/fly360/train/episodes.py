@@ -73,6 +73,11 @@ class Launcher:
             nxt = torch.where(due, state.t[:, None] + flight + self.pause, self.next_launch)
         return scenes, replace(self, next_launch=nxt, throws=self.throws + due.long())
 
+    def current_miss(self) -> Tensor:
+        """``(B, K, 3)``: the aim offset of each sphere's latest throw."""
+        last = (self.throws - 1).clamp(0, self.miss.shape[0] - 1)
+        return self.miss.gather(0, last[None, ..., None].expand(1, *last.shape, 3))[0]
+
     def thrown(self, scenes: SceneBatch) -> tuple[Tensor, Tensor, Tensor]:
         """Centres ``(B, K, 3)``, velocities ``(B, K, 3)`` and radii ``(B, K)`` of this launcher's spheres."""
         idx = self.slots[..., None].expand(*self.slots.shape, 3)
@@ -96,6 +101,8 @@ class Launcher:
         A sphere thrown straight misses a drone that merely keeps turning (it is aimed where the drone would be
         if it flew straight on), so training on such throws alone rewards moving about blind. A homing sphere
         flies straight only over its last ``homing`` metres: to be missed, the drone must get out of its way there.
+        A throw aimed off the drone (``launch_miss``) keeps re-aiming that far beside it, on its own side, so its
+        straight end is a near miss of a drone that holds still, whose gradient says which way is out.
         """
         centre, velocity, _ = self.thrown(scenes)
         offset = state.p.detach()[:, None] - centre
@@ -105,6 +112,14 @@ class Launcher:
         time_to_go = torch.linalg.norm(offset, dim=-1) / self.speed
         aim = offset + state.v.detach()[:, None] * time_to_go[..., None]
         heading = aim / torch.linalg.norm(aim, dim=-1, keepdim=True).clamp_min(1e-9)
+        if bool(self.miss.any()):  # keep the throw's aim offset, turned square to the new course
+            miss = self.current_miss()
+            side = miss - (miss * heading).sum(-1, keepdim=True) * heading
+            # the new course passes the aim point at |side| * cos(turn): lengthen the side to keep |miss|
+            m, reach = torch.linalg.norm(miss, dim=-1), torch.linalg.norm(aim, dim=-1)
+            length = m * reach / torch.sqrt((reach**2 - m**2).clamp_min(1e-9))
+            aim = aim + side * (length / torch.linalg.norm(side, dim=-1).clamp_min(1e-9))[..., None]
+            heading = aim / torch.linalg.norm(aim, dim=-1, keepdim=True).clamp_min(1e-9)
         return set_spheres(scenes, self.slots, velocity=heading * self.speed[..., None], where=steer)
 
 
