@@ -68,7 +68,8 @@ class TrainConfig:
     launch_pause: Range = (0.0, 1.5)  # s between a sphere's pass and its next throw
     # aim this far off the drone (m, perpendicular to the throw): a throw aimed dead at a hovering drone gives
     # no sideways gradient (the pass is symmetric about the line), a near miss says which way is out; homing
-    # spheres keep the offset while they re-aim
+    # spheres keep the offset while they re-aim. Off in every preset: 0-0.5 m with the quick preset's homing
+    # scored worse on the benchmark (docs/training.md, ninth session)
     launch_miss: Range = (0.0, 0.0)
     # a sphere farther than this from the drone (m) re-aims at it every step, then flies straight (0: straight
     # throws): a drone that keeps moving about is missed by straight throws without seeing them, not by these
