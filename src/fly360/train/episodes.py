@@ -65,18 +65,23 @@ class Launcher:
         if not bool(due.any()):
             return scenes, self
         with torch.no_grad():
-            idx = self.throws.clamp_max(self.directions.shape[0] - 1)[None, ..., None].expand(1, *self.throws.shape, 3)
-            dirs, miss = self.directions.gather(0, idx)[0], self.miss.gather(0, idx)[0]
+            dirs, miss = self.drawn(self.directions, self.throws), self.drawn(self.miss, self.throws)
             start, vel = launch_toward(state.p.detach(), dirs, self.speed, self.distance, state.v.detach(), miss)
             scenes = set_spheres(scenes, self.slots, center=start, velocity=vel, where=due)
             flight = 2.0 * self.distance / self.speed  # past the drone and as far again
             nxt = torch.where(due, state.t[:, None] + flight + self.pause, self.next_launch)
         return scenes, replace(self, next_launch=nxt, throws=self.throws + due.long())
 
+    @staticmethod
+    def drawn(table: Tensor, throw: Tensor) -> Tensor:
+        """``(B, K, 3)``: each slot's entry of a pre-drawn ``(S, B, K, 3)`` table for its throw number ``(B, K)``
+        (the last entry for throws past the table's end)."""
+        index = throw.clamp(0, table.shape[0] - 1)
+        return table.gather(0, index[None, ..., None].expand(1, *index.shape, 3))[0]
+
     def current_miss(self) -> Tensor:
         """``(B, K, 3)``: the aim offset of each sphere's latest throw."""
-        last = (self.throws - 1).clamp(0, self.miss.shape[0] - 1)
-        return self.miss.gather(0, last[None, ..., None].expand(1, *last.shape, 3))[0]
+        return self.drawn(self.miss, self.throws - 1)
 
     def thrown(self, scenes: SceneBatch) -> tuple[Tensor, Tensor, Tensor]:
         """Centres ``(B, K, 3)``, velocities ``(B, K, 3)`` and radii ``(B, K)`` of this launcher's spheres."""
