@@ -278,11 +278,13 @@ def test_fast_policy_path_is_recorded_and_flies_like_the_exact_network(tmp_path)
 
 def _load_bench_script(name: str):
     import importlib.util
+    import sys
     from pathlib import Path
 
     path = Path(__file__).parents[1] / "bench" / f"{name}.py"
     spec = importlib.util.spec_from_file_location(f"bench_{name}", path)
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up there
     spec.loader.exec_module(module)
     return module
 
@@ -356,7 +358,34 @@ def test_single_throw_test_hovers_at_the_benchmark_hover_points_of_an_env():
     assert worlds[3] is bench.worlds[3] and worlds[11] is bench.worlds[1]  # trial worlds in turn
     assert torch.allclose(starts[11], torch.tensor(bench.layouts[1].start, dtype=torch.float32))
     # a drone that does not react is hit by every throw there too; the benchmark's gusts push it about
-    _, rate, closest, still = dodge.fly(GoalTracker(), 1, 2.5, 8.0, 0, env="park", world_seed=2)
-    assert bool((rate == 1.0).all()) and bool((closest < dodge.HIT).all())
-    _, _, _, pushed = dodge.fly(GoalTracker(), 1, 2.5, 8.0, 0, env="park", world_seed=2, randomize=True)
-    assert still["mean_speed"] < 0.05 < pushed["mean_speed"]
+    still = dodge.fly(GoalTracker(), 1, 2.5, 8.0, 0, env="park", world_seed=2)
+    assert bool(still.hit.all()) and bool((still.closest < dodge.HIT).all())
+    pushed = dodge.fly(GoalTracker(), 1, 2.5, 8.0, 0, env="park", world_seed=2, randomize=True)
+    assert still.mean_speed < 0.05 < pushed.mean_speed
+
+
+def test_single_throw_test_splits_low_from_high_throws_and_hits_from_misses():
+    import math
+
+    import torch
+
+    dodge = _load_bench_script("dodge_directions")
+    worlds, starts = dodge.hover_worlds("train", 1, 12)
+    assert [w.name[:10] for w in worlds[:2]] == ["train-0010", "train-0011"] and worlds[10] is worlds[0]
+    assert torch.equal(starts[10], starts[0]) and torch.allclose(starts[0], torch.tensor(worlds[0].spawn_points[0]))
+    flights = dodge.Flights(
+        grid=torch.tensor([0.0, 180.0]),
+        hit=torch.tensor([True, False, False, False]),
+        closest=torch.tensor([0.2, 1.0, 1.2, 0.9]),
+        elevation=torch.tensor([math.radians(5), math.radians(8), math.radians(20), math.radians(25)]),
+        sidestep=torch.tensor([[0.1, 0.3], [0.9, 0.0], [0.7, 0.4], [0.8, 0.5]]),
+        mean_speed=0.5, max_offset=1.0,
+    )  # fmt: skip
+    parts = dodge.split(flights)
+    assert parts["low throws"] == {"throws": 2, "hit_rate": 0.5}
+    assert parts["high throws"] == {"throws": 2, "hit_rate": 0.0}
+    assert parts["hits"] == {"horizontal_m": 0.1, "vertical_m": 0.3}
+    assert parts["misses"]["horizontal_m"] == 0.8  # median of 0.9, 0.7, 0.8
+    assert flights.by_azimuth(flights.hit).tolist() == [0.5, 0.0]
+    none_hit = dodge.split(dodge.Flights(**{**flights.__dict__, "hit": torch.zeros(4, dtype=torch.bool)}))
+    assert none_hit["hits"] == {"horizontal_m": None, "vertical_m": None}
