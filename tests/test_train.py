@@ -99,6 +99,8 @@ def test_bad_config_is_refused_with_a_hint() -> None:
         tiny(no_such_option=1)
     with pytest.raises(Fly360Error, match="renders the 'erp' rig"):
         build_policy(tiny(rig="cube"))
+    with pytest.raises(Fly360Error, match="launch_elevation"):
+        tiny(launch_elevation=(10.0, 95.0))
 
 
 def test_loss_weights_are_set_one_by_one_over_the_preset() -> None:
@@ -218,6 +220,21 @@ def test_thrown_spheres_aimed_off_the_drone_pass_within_the_miss_range() -> None
     lo, hi = cfg.launch_distance
     assert bool(((drawn.launcher.distance >= lo) & (drawn.launcher.distance <= hi)).all())
     assert torch.equal(drawn.launcher.directions, val.launcher.directions)  # one random stream either way
+
+
+def test_training_throws_come_from_their_elevation_band_and_validation_keeps_the_default() -> None:
+    seeds = [41, 42, 43, 44]
+    default = sample_episodes(tiny(launch_count=(3, 3)), np.random.default_rng(9), seeds, kinds=[HOVER] * 4)
+    z = default.launcher.directions[..., 2]
+    assert float(z.min()) < math.sin(math.radians(-5)) and float(z.max()) > math.sin(math.radians(30))
+    low = tiny(launch_count=(3, 3), launch_elevation=(-5.0, 10.0))
+    ep = sample_episodes(low, np.random.default_rng(9), seeds, kinds=[HOVER] * 4)
+    elevation = torch.rad2deg(torch.asin(ep.launcher.directions[..., 2]))
+    assert float(elevation.min()) >= -5.0 - 1e-3 and float(elevation.max()) <= 10.0 + 1e-3
+    throws = FixedThrows(3, 2.5, 0.3, 8.0)
+    val = sample_episodes(low, np.random.default_rng(9), seeds, kinds=[HOVER] * 4, launch=throws)
+    val_default = sample_episodes(tiny(), np.random.default_rng(9), seeds, kinds=[HOVER] * 4, launch=throws)
+    assert torch.equal(val.launcher.directions, val_default.launcher.directions)
 
 
 def test_homing_spheres_re_aim_at_a_drone_that_moved_until_their_last_metres() -> None:

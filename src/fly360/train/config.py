@@ -22,6 +22,7 @@ YAW_STRATEGIES = ("fixed-random", "free")
 DEVICES = ("cpu", "cuda")
 PRESETS = ("paper", "quick", "tiny")
 Range = tuple[float, float]
+ELEVATION_BAND: Range = (-20.0, 45.0)  # degrees: the default band of training and validation throws
 
 
 @dataclass(frozen=True)
@@ -66,6 +67,9 @@ class TrainConfig:
     launch_radius: Range = (0.2, 0.5)  # m
     launch_distance: Range = (3.0, 6.0)  # start distance from the drone (m)
     launch_pause: Range = (0.0, 1.5)  # s between a sphere's pass and its next throw
+    # degrees above the horizon the throws come from (uniform on the sphere within the band); validation keeps
+    # the default band whatever a run sets, so validation figures stay comparable between runs
+    launch_elevation: Range = ELEVATION_BAND
     # aim this far off the drone (m, perpendicular to the throw): a throw aimed dead at a hovering drone gives
     # no sideways gradient (the pass is symmetric about the line), a near miss says which way is out; homing
     # spheres keep the offset while they re-aim. Off in every preset: 0-0.5 m with the quick preset's homing
@@ -172,7 +176,7 @@ def _validate(c: TrainConfig) -> None:
             raise Fly360Error(f"training option {name} must be a non-negative number, got {value!r}")
     for f in fields(c):
         value = getattr(c, f.name)
-        if f.name in ("episode_mix",) or not (isinstance(value, tuple) and len(value) == 2):
+        if f.name in ("episode_mix", "launch_elevation") or not (isinstance(value, tuple) and len(value) == 2):
             continue
         lo, hi = value
         if not (isinstance(lo, int | float) and isinstance(hi, int | float) and 0 <= lo <= hi):
@@ -181,6 +185,12 @@ def _validate(c: TrainConfig) -> None:
             )
     if c.launch_speed[0] <= 0 or c.launch_radius[0] <= 0 or c.launch_distance[0] <= 0:
         raise Fly360Error("training options launch_speed, launch_radius and launch_distance must be positive ranges")
+    lo, hi = c.launch_elevation
+    if not (isinstance(lo, int | float) and isinstance(hi, int | float) and -90 <= lo <= hi <= 90):
+        raise Fly360Error(
+            f"training option launch_elevation must be degrees (low, high) with -90 <= low <= high <= 90, "
+            f"got {c.launch_elevation}"
+        )
     if c.world_density[0] <= 0:
         raise Fly360Error(f"training option world_density must be a positive range, got {c.world_density}")
     mix = c.episode_mix

@@ -26,7 +26,7 @@ from fly360.scene.generators import generate
 from fly360.scene.primitives import SceneBatch
 from fly360.sim import DroneState
 from fly360.sim.obstacles import add_spheres, launch_toward, random_directions, set_spheres
-from fly360.train.config import TrainConfig
+from fly360.train.config import ELEVATION_BAND, TrainConfig
 
 HOVER, GOAL, MOVING = 0, 1, 2
 KIND_NAMES = ("hover", "goal", "moving")
@@ -216,7 +216,10 @@ def sample_episodes(
     f32 = torch.float32
     scenes, slots = add_spheres(scenes, k_max, torch.as_tensor(radius, dtype=f32))  # parked far away, at rest
     gen = torch.Generator().manual_seed(seed_dirs)
-    directions = random_directions((n_dirs, b, k_max), generator=gen)
+    band = cfg.launch_elevation if launch is None else ELEVATION_BAND
+    directions = random_directions(
+        (n_dirs, b, k_max), min_elevation_deg=band[0], max_elevation_deg=band[1], generator=gen
+    )
     miss_range = cfg.launch_miss if launch is None else (0.0, 0.0)  # validation aims like the benchmark
     miss = torch.zeros(n_dirs, b, k_max, 3)
     if miss_range[1] > 0:  # drawn after the directions: runs without misses keep their random stream
