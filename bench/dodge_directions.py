@@ -26,6 +26,7 @@ JSON line.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 from dataclasses import dataclass
@@ -77,11 +78,14 @@ def throws(reps: int, seed: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tens
 
 def hover_worlds(env: str | None, world_seed: int, n: int) -> tuple[list[Scene], torch.Tensor]:
     """``n`` worlds and hover points: open ground at 1.5 m, the benchmark's hover trials of ``env`` in turn, or
-    (``env="train"``) the first spawn point of ten training worlds in turn."""
+    (``env="train"``) the first spawn point of ten training worlds in turn (from seed ``10 * world_seed`` on,
+    passing over any world without a free point)."""
     if env is None:
         return [Scene()] * n, torch.tensor([[0.0, 0.0, 1.5]]).repeat(n, 1)
     if env == "train":
-        train = [generate("train", 10 * world_seed + i, TRAIN_DENSITY, spawn_count=1) for i in range(10)]
+        seeds = itertools.count(10 * world_seed)
+        candidates = (generate("train", s, TRAIN_DENSITY, spawn_count=1) for s in seeds)
+        train = list(itertools.islice((w for w in candidates if w.spawn_points), 10))
         starts = torch.tensor(np.array([w.spawn_points[0] for w in train]), dtype=torch.float32)
         return [train[i % 10] for i in range(n)], starts[torch.arange(n) % 10]
     trials = TaskBatch(TaskSpec("hover", env=env, objects=0), 10, world_seed)
