@@ -3,7 +3,10 @@
     python scripts/publish_results.py paper results/paper results/paper-weights --out docs/results/paper
 
 Each input folder is the ``--out`` of one ``fly360 bench --suite NAME`` call (its ``suite.json`` and the run
-directories ``<method>/<setting>/``). Writes ``OUT/tables.md`` (every method beside the paper's figures, via
+directories ``<method>/<setting>/``) or a folder this script published (``<method>/<setting>.json``), so one
+method's new runs can replace its rows in the published tables:
+``python scripts/publish_results.py paper docs/results/paper results/paper-fly360 --out docs/results/paper``.
+Writes ``OUT/tables.md`` (every method beside the paper's figures, via
 ``fly360.bench.tables``), ``OUT/suite.json`` (the merged summaries) and ``OUT/<method>/<setting>.json`` (each
 run's ``results.json``: setting, seeds, summary, every episode's metrics). Later inputs win for a method
 that appears twice.
@@ -32,7 +35,12 @@ def merge(suite: str, sources: list[Path]) -> tuple[dict, dict[tuple[str, str], 
         for row in doc["runs"]:
             key = (row["method"], row["label"])
             rows[key] = row
-            runs[key] = src / row["method"] / row["label"] / "results.json"
+            run = src / row["method"] / row["label"] / "results.json"
+            if not run.is_file():  # a folder this script published: <method>/<label>.json
+                run = src / row["method"] / f"{row['label']}.json"
+            if not run.is_file():
+                raise SystemExit(f"{src}: no results for {row['method']} {row['label']} ({run.name} missing)")
+            runs[key] = run
     methods = list(dict.fromkeys(method for method, _ in rows))
     merged = {"suite": suite, **meta, "methods": methods, "runs": list(rows.values()), "depth": None,
               "depth_checkpoint": None, "wall_s": sum(r["wall_s"] for r in rows.values())}  # fmt: skip
@@ -50,7 +58,9 @@ def main() -> None:
     (args.out / "suite.json").write_text(json.dumps(doc, indent=1) + "\n")
     write_tables(doc, args.out / "tables.md")
     for (method, label), path in runs.items():
-        shutil.copyfile(path, output_dir(args.out / method) / f"{label}.json")
+        target = output_dir(args.out / method) / f"{label}.json"
+        if path.resolve() != target.resolve():  # publishing over a source folder keeps its files
+            shutil.copyfile(path, target)
     print(f"{len(runs)} runs of {', '.join(doc['methods'])} -> {args.out}/tables.md")
 
 

@@ -276,13 +276,13 @@ def test_fast_policy_path_is_recorded_and_flies_like_the_exact_network(tmp_path)
     assert np.abs(p_fast - p_exact).max() < 1e-2
 
 
-def _load_bench_script(name: str):
+def _load_bench_script(name: str, folder: str = "bench"):
     import importlib.util
     import sys
     from pathlib import Path
 
-    path = Path(__file__).parents[1] / "bench" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(f"bench_{name}", path)
+    path = Path(__file__).parents[1] / folder / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"{folder}_{name}", path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module  # dataclasses look their module up there
     spec.loader.exec_module(module)
@@ -389,3 +389,41 @@ def test_single_throw_test_splits_low_from_high_throws_and_hits_from_misses():
     assert flights.by_azimuth(flights.hit).tolist() == [0.5, 0.0]
     none_hit = dodge.split(dodge.Flights(**{**flights.__dict__, "hit": torch.zeros(4, dtype=torch.bool)}))
     assert none_hit["hits"] == {"horizontal_m": None, "vertical_m": None}
+
+
+def test_publishing_one_methods_new_runs_over_published_results_replaces_only_its_rows(tmp_path) -> None:
+    """``scripts/publish_results.py`` takes a folder it published as a source, so one method's new suite run
+    replaces that method's rows (tables, suite.json, per-run JSON) and keeps the other methods' as they were."""
+    import json
+    import shutil
+    import sys
+    from pathlib import Path
+
+    publish = _load_bench_script("publish_results", "scripts")
+    published = Path(__file__).parents[1] / "docs" / "results" / "obstacle-size"
+    pub = tmp_path / "pub"
+    shutil.copytree(published, pub)
+    suite = json.loads((pub / "suite.json").read_text())
+    new_row = next(r for r in suite["runs"] if r["method"] == "fly360")
+    label = new_row["label"]
+    new_row = {**new_row, "summary": {**new_row["summary"], "successes": 7, "sr": 0.7}}
+    raw = tmp_path / "raw"
+    (raw / "fly360" / label).mkdir(parents=True)
+    (raw / "suite.json").write_text(json.dumps({**suite, "methods": ["fly360"], "runs": [new_row]}))
+    episode = json.loads((pub / "fly360" / f"{label}.json").read_text())
+    (raw / "fly360" / label / "results.json").write_text(json.dumps({**episode, "marker": "new"}))
+
+    sys.argv = ["publish_results.py", "obstacle-size", str(pub), str(raw), "--out", str(pub)]
+    publish.main()
+
+    merged = json.loads((pub / "suite.json").read_text())
+    assert len(merged["runs"]) == len(suite["runs"])
+    rows = {(r["method"], r["label"]): r for r in merged["runs"]}
+    assert rows[("fly360", label)]["summary"]["successes"] == 7
+    untouched = [r for r in suite["runs"] if (r["method"], r["label"]) != ("fly360", label)]
+    assert all(rows[(r["method"], r["label"])] == r for r in untouched)
+    assert json.loads((pub / "fly360" / f"{label}.json").read_text())["marker"] == "new"
+    for method in ("no-avoid", "oracle"):
+        for path in (published / method).glob("*.json"):
+            assert (pub / method / path.name).read_bytes() == path.read_bytes()
+    assert (pub / "tables.md").read_text() != (published / "tables.md").read_text()  # the 7/10 shows
