@@ -391,7 +391,7 @@ def test_single_throw_test_splits_low_from_high_throws_and_hits_from_misses():
     assert none_hit["hits"] == {"horizontal_m": None, "vertical_m": None}
 
 
-def test_publishing_one_methods_new_runs_over_published_results_replaces_only_its_rows(tmp_path) -> None:
+def test_publishing_one_methods_new_runs_over_published_results_replaces_only_its_rows(tmp_path, monkeypatch) -> None:
     """``scripts/publish_results.py`` takes a folder it published as a source, so one method's new suite run
     replaces that method's rows (tables, suite.json, per-run JSON) and keeps the other methods' as they were."""
     import json
@@ -413,7 +413,7 @@ def test_publishing_one_methods_new_runs_over_published_results_replaces_only_it
     episode = json.loads((pub / "fly360" / f"{label}.json").read_text())
     (raw / "fly360" / label / "results.json").write_text(json.dumps({**episode, "marker": "new"}))
 
-    sys.argv = ["publish_results.py", "obstacle-size", str(pub), str(raw), "--out", str(pub)]
+    monkeypatch.setattr(sys, "argv", ["publish_results.py", "obstacle-size", str(pub), str(raw), "--out", str(pub)])
     publish.main()
 
     merged = json.loads((pub / "suite.json").read_text())
