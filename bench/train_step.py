@@ -5,7 +5,8 @@ spent in each part: episode sampling (world generation), rendering, the rest of 
 the network's forward and backward passes, and the optimiser. The design target is simulation +
 rendering + losses under 15% of an iteration. Also measures the autograd memory a rollout keeps per
 drone-step (bytes saved for backward), with and without gradient checkpointing, and extrapolates it to
-the paper's batch of 64 x 600 steps.
+the paper's batch of 64 x 600 steps, and the ``quick`` network's forward + backward with SphereConv
+sampled by gathers (the GPU path) against the CPU path's CSR product, interleaved.
 
 The paper preset is run with a smaller batch and shorter rollouts on CPU (``--paper-batch``,
 ``--paper-steps``; per-drone-step figures do not depend much on either), and without gradient
@@ -111,6 +112,10 @@ def saved_bytes_per_drone_step(checkpoint: bool, steps: int = 6, batch: int = 2)
     seen: dict[int, int] = {}
 
     def pack(t: torch.Tensor):
+        if t.layout == torch.sparse_csr:  # the SphereConv sampling matrix (a constant: counted once)
+            parts = (t.values(), t.crow_indices(), t.col_indices())
+            seen[id(t)] = sum(x.untyped_storage().nbytes() for x in parts)
+            return t
         key = t.untyped_storage().data_ptr()
         seen[key] = max(seen.get(key, 0), t.untyped_storage().nbytes())
         return t
@@ -127,6 +132,43 @@ def saved_bytes_per_drone_step(checkpoint: bool, steps: int = 6, batch: int = 2)
         c, h, w = policy.spec.depth_shape
         total += steps * batch * 4 * (c * h * w + 10 + policy.hidden)
     return total / (steps * batch)
+
+
+def sphereconv_paths(repeats: int = 8, steps: int = 32) -> dict:
+    """The ``quick`` network's forward + backward per rollout step (batch 16), SphereConv sampled by gathers
+    (the GPU path) against one CSR product (the CPU path); the two take turns, so a load change hits both."""
+    from fly360.policies import sphereconv
+
+    cfg = preset("quick", "fly360")
+    torch.manual_seed(0)
+    policy = build_policy(cfg)
+    batch = cfg.batch_size
+    depth = torch.rand(steps, batch, *policy.spec.depth_shape)
+    obs = torch.randn(steps, batch, policy.obs_proj.in_features)
+
+    def rollout_ms() -> float:
+        t0 = time.perf_counter()
+        state = (torch.zeros(batch, policy.hidden),)
+        actions = []
+        for t in range(steps):
+            action, state = policy.step(depth[t], obs[t], state)
+            actions.append(action)
+        torch.stack(actions).square().sum().backward()
+        return (time.perf_counter() - t0) / steps * 1e3
+
+    csr = sphereconv._use_sparse
+    paths = {"gather": lambda x: False, "csr": csr}
+    times: dict[str, list[float]] = {name: [] for name in paths}
+    try:
+        for _ in range(repeats + 1):  # the first round warms up
+            for name, use_sparse in paths.items():
+                sphereconv._use_sparse = use_sparse
+                times[name].append(rollout_ms())
+    finally:
+        sphereconv._use_sparse = csr
+    median = {name: float(np.median(t[1:])) for name, t in times.items()}
+    return {"batch": batch, "ms_per_step": {k: round(v, 2) for k, v in median.items()},
+            "csr_speedup": round(median["gather"] / median["csr"], 3)}  # fmt: skip
 
 
 def main() -> None:
@@ -156,7 +198,10 @@ def main() -> None:
         f"autograd memory per drone-step: {full / 1e6:.2f} MB full, {ckpt / 1e6:.3f} MB checkpointed -> paper "
         f"batch 64 x 600 steps: {memory['paper_64x600_full_gib']} GiB / {memory['paper_64x600_checkpointed_gib']} GiB"
     )
-    print(json.dumps({"bench": "train_step", "results": results, "memory": memory}))
+    paths = sphereconv_paths()
+    print(f"quick network forward + backward per step (B={paths['batch']}): {paths['ms_per_step']}, "
+          f"CSR SphereConv {paths['csr_speedup']:.2f}x the gather path")  # fmt: skip
+    print(json.dumps({"bench": "train_step", "results": results, "memory": memory, "sphereconv_paths": paths}))
 
 
 if __name__ == "__main__":

@@ -427,3 +427,12 @@ def test_publishing_one_methods_new_runs_over_published_results_replaces_only_it
         for path in (published / method).glob("*.json"):
             assert (pub / method / path.name).read_bytes() == path.read_bytes()
     assert (pub / "tables.md").read_text() != (published / "tables.md").read_text()  # the 7/10 shows
+
+
+def test_train_step_bench_times_both_sphereconv_paths_and_restores_the_csr_one():
+    from fly360.policies import sphereconv
+
+    before = sphereconv._use_sparse
+    paths = _load_bench_script("train_step").sphereconv_paths(repeats=1, steps=2)
+    assert sphereconv._use_sparse is before
+    assert set(paths["ms_per_step"]) == {"gather", "csr"} and paths["csr_speedup"] > 0

@@ -147,14 +147,30 @@ def test_gradients_flow_to_input_and_weights():
     assert (x.grad.abs().sum(dim=(0, 1)) > 0).all()  # every input pixel reaches the output
 
 
-def test_sparse_inference_path_equals_gather_path():
+def test_sparse_path_equals_gather_path_in_value_and_gradients():
     torch.manual_seed(3)
     sc = SphereConv2d(3, 6, 3, 2, height=16, width=32)
-    x = torch.randn(4, 3, 16, 32)
-    ref = sc(x)
+    x = torch.randn(4, 3, 16, 32, requires_grad=True)
+    upstream = torch.randn(4, 6, 8, 16)
+    grads = []
+    for forward in (sc._forward_gather, sc._forward_sparse):
+        y = forward(x)
+        (y * upstream).sum().backward()
+        grads.append((y.detach(), x.grad, sc.weight.grad, sc.bias.grad))
+        x.grad = sc.weight.grad = sc.bias.grad = None
+    for ref, fast in zip(*grads, strict=True):
+        assert torch.allclose(ref, fast, atol=1e-5)
     with torch.inference_mode():
-        fast = sc(x)
-    assert torch.allclose(ref, fast, atol=1e-5)
+        assert torch.allclose(sc(x), grads[0][0], atol=1e-5)
+
+
+def test_cpu_float32_uses_the_sparse_path_and_the_rest_the_gather_path():
+    sc = SphereConv2d(1, 2, 3, 2, height=16, width=32)
+    sc(torch.randn(1, 1, 16, 32, requires_grad=True))
+    assert sc._csr is not None  # training on CPU takes the CSR product
+    sc64 = SphereConv2d(1, 2, 3, 2, height=16, width=32).double()
+    sc64(torch.randn(1, 1, 16, 32, dtype=torch.float64))
+    assert sc64._csr is None
 
 
 def test_bad_input_is_refused():

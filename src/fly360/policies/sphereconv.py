@@ -10,9 +10,10 @@ an ordinary ``k x k`` patch, so the layer is ``gather -> conv(k, stride=k)`` wit
 ``b - (k-1)/2`` columns right of the centre, exactly as in ``nn.Conv2d``.
 
 The sampling is a fixed sparse linear map, precomputed once as 4 gather indices and 4 bilinear weights per
-tap (buffers). Training and ONNX export use it as Gather/Mul/Add (no grid_sample, any opset >= 11); CPU
-inference without autograd uses the same table as one CSR matrix product followed by a single GEMM, about
-3x faster at batch 1 (the tests check both paths agree).
+tap (buffers). GPUs and ONNX export use it as Gather/Mul/Add (no grid_sample, any opset >= 11); float32 on
+CPU, training included, uses the same table as one CSR matrix product followed by a single GEMM, about 3x
+faster at batch 1 and about 2x for a training step's forward and backward at batch 16 (the tests check both
+paths agree, gradients included).
 
 Unlike the official release (whose grid was reshaped without a permute, so windows mixed strips 120 degrees
 apart), the windows here are laid out ``(row, tap_row, col, tap_col)`` so each window is local.
@@ -91,9 +92,10 @@ def _check_geometry(height: int, width: int, kernel_size: int, stride: int) -> N
 
 
 def _use_sparse(x: Tensor) -> bool:
-    """The CSR path serves CPU inference (no autograd, no tracing); training and export use the gather path."""
+    """The CSR path serves float32 on CPU, training included (autograd differentiates the CSR product with
+    respect to the dense input); GPUs, other dtypes and export (tracing) use the gather path."""
     tracing = torch.jit.is_tracing() or torch.onnx.is_in_onnx_export() or torch.compiler.is_compiling()
-    return x.device.type == "cpu" and not torch.is_grad_enabled() and not tracing and x.dtype == torch.float32
+    return x.device.type == "cpu" and not tracing and x.dtype == torch.float32
 
 
 def _csr_matrix(index: Tensor, weights: Tensor, n_in: int, out_size: tuple[int, int], k: int) -> Tensor:
@@ -138,7 +140,7 @@ class SphereConv2d(nn.Module):
         conv = nn.Conv2d(in_ch, out_ch, kernel_size, bias=bias)  # default init as for nn.Conv2d
         self.weight = conv.weight
         self.bias = conv.bias
-        self._csr: Tensor | None = None  # built on first CPU inference call
+        self._csr: Tensor | None = None  # built on the first float32 CPU call
 
     @property
     def out_size(self) -> tuple[int, int]:
@@ -163,12 +165,13 @@ class SphereConv2d(nn.Module):
         return out.reshape(b, ch, ho * self.kernel_size, wo * self.kernel_size)
 
     def forward(self, x: Tensor) -> Tensor:
-        if _use_sparse(x):
-            return self._forward_sparse(x)
+        return self._forward_sparse(x) if _use_sparse(x) else self._forward_gather(x)
+
+    def _forward_gather(self, x: Tensor) -> Tensor:
         return F.conv2d(self.sample(x), self.weight, self.bias, stride=self.kernel_size)
 
     def _forward_sparse(self, x: Tensor) -> Tensor:
-        """Inference fast path on CPU: the same sampling as one CSR matrix product, then one GEMM.
+        """CPU fast path: the same sampling as one CSR matrix product, then one GEMM.
 
         Rows of the matrix are ordered (out row, out col, tap row, tap col), so for each output pixel the
         k*k*C samples are contiguous and the conv becomes ``(B Ho Wo, k k C) @ (k k C, out)``.
