@@ -78,8 +78,12 @@ def set_spheres(
     return replace(scenes, **changes)
 
 
+THROW_ELEVATION_BAND = (-20.0, 45.0)  # degrees: the default band throws come from (training and validation)
+
+
 def random_directions(
-    shape: tuple[int, ...], *, min_elevation_deg: float = -20.0, max_elevation_deg: float = 45.0,
+    shape: tuple[int, ...], *, min_elevation_deg: float = THROW_ELEVATION_BAND[0],
+    max_elevation_deg: float = THROW_ELEVATION_BAND[1],
     generator: torch.Generator | None = None, dtype: torch.dtype = torch.float32, device: str | torch.device = "cpu",
 ) -> Tensor:  # fmt: skip
     """Unit vectors ``shape + (3,)`` uniform in azimuth and uniform on the sphere within an elevation band."""

@@ -16,13 +16,13 @@ from typing import Any
 
 from fly360.errors import Fly360Error
 from fly360.policies import REGISTRY
+from fly360.sim.obstacles import THROW_ELEVATION_BAND
 from fly360.train.losses import LossWeights
 
 YAW_STRATEGIES = ("fixed-random", "free")
 DEVICES = ("cpu", "cuda")
 PRESETS = ("paper", "quick", "tiny")
 Range = tuple[float, float]
-ELEVATION_BAND: Range = (-20.0, 45.0)  # degrees: the default band of training and validation throws
 
 
 @dataclass(frozen=True)
@@ -69,7 +69,7 @@ class TrainConfig:
     launch_pause: Range = (0.0, 1.5)  # s between a sphere's pass and its next throw
     # degrees above the horizon the throws come from (uniform on the sphere within the band); validation keeps
     # the default band whatever a run sets, so validation figures stay comparable between runs
-    launch_elevation: Range = ELEVATION_BAND
+    launch_elevation: Range = THROW_ELEVATION_BAND
     # aim this far off the drone (m, perpendicular to the throw): a throw aimed dead at a hovering drone gives
     # no sideways gradient (the pass is symmetric about the line), a near miss says which way is out; homing
     # spheres keep the offset while they re-aim. Off in every preset: 0-0.5 m with the quick preset's homing

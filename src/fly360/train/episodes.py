@@ -25,8 +25,8 @@ from torch import Tensor
 from fly360.scene.generators import generate
 from fly360.scene.primitives import SceneBatch
 from fly360.sim import DroneState
-from fly360.sim.obstacles import add_spheres, launch_toward, random_directions, set_spheres
-from fly360.train.config import ELEVATION_BAND, TrainConfig
+from fly360.sim.obstacles import THROW_ELEVATION_BAND, add_spheres, launch_toward, random_directions, set_spheres
+from fly360.train.config import TrainConfig
 
 HOVER, GOAL, MOVING = 0, 1, 2
 KIND_NAMES = ("hover", "goal", "moving")
@@ -216,7 +216,7 @@ def sample_episodes(
     f32 = torch.float32
     scenes, slots = add_spheres(scenes, k_max, torch.as_tensor(radius, dtype=f32))  # parked far away, at rest
     gen = torch.Generator().manual_seed(seed_dirs)
-    band = cfg.launch_elevation if launch is None else ELEVATION_BAND
+    band = cfg.launch_elevation if launch is None else THROW_ELEVATION_BAND
     directions = random_directions(
         (n_dirs, b, k_max), min_elevation_deg=band[0], max_elevation_deg=band[1], generator=gen
     )
