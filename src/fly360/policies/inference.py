@@ -269,18 +269,14 @@ def optimize_for_inference(
         )
     if conv_dtype is None:
         conv_dtype = "bfloat16" if bf16_supported() else "float32"
-    for label, value, allowed in (
-        ("conv_dtype", conv_dtype, CONV_DTYPES),
-        ("proj_dtype", proj_dtype, PROJ_DTYPES),
+    if not torch.backends.mkldnn.is_available():
+        raise Fly360Error("optimize_for_inference: this torch build has no oneDNN (mkldnn) support")
+    for label, value, allowed, instead in (
+        ("conv_dtype", conv_dtype, CONV_DTYPES, "'float32'"),
+        ("proj_dtype", proj_dtype, PROJ_DTYPES, "'float16' or 'int8'"),
     ):
         if value not in allowed:
             raise Fly360Error(f"optimize_for_inference: {label} must be one of {', '.join(allowed)}, got {value!r}")
-    if not torch.backends.mkldnn.is_available():
-        raise Fly360Error("optimize_for_inference: this torch build has no oneDNN (mkldnn) support")
-    for label, value, instead in (
-        ("conv_dtype", conv_dtype, "'float32'"),
-        ("proj_dtype", proj_dtype, "'float16' or 'int8'"),
-    ):
         if value == "bfloat16" and not bf16_packing_supported():
             raise Fly360Error(
                 f"optimize_for_inference: {label} 'bfloat16' needs oneDNN's bf16 kernels (a CPU with AVX-512 "
