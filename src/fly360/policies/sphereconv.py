@@ -11,9 +11,9 @@ an ordinary ``k x k`` patch, so the layer is ``gather -> conv(k, stride=k)`` wit
 
 The sampling is a fixed sparse linear map, precomputed once as 4 gather indices and 4 bilinear weights per
 tap (buffers). GPUs and ONNX export use it as Gather/Mul/Add (no grid_sample, any opset >= 11); float32 on
-CPU, training included, uses the same table as one CSR matrix product followed by a single GEMM, about 3x
-faster at batch 1 and about 2x for a training step's forward and backward at batch 16 (the tests check both
-paths agree, gradients included).
+CPU, training included, uses the same table as one CSR matrix product followed by a single GEMM: about 3x
+faster at batch 1, and the ``quick`` training network's forward and backward step 1.10x faster at batch 16
+(``bench/train_step.py``). The tests check that both paths agree, gradients included.
 
 Unlike the official release (whose grid was reshaped without a permute, so windows mixed strips 120 degrees
 apart), the windows here are laid out ``(row, tap_row, col, tap_col)`` so each window is local.
