@@ -25,6 +25,7 @@ from fly360.train.config import PRESETS, TrainConfig, preset
 from fly360.train.episodes import GOAL, HOVER, MOVING, FixedThrows, sample_episodes
 from fly360.train.losses import LossWeights, causal_moving_average, rollout_loss
 from fly360.train.rollout import batched_clearance, run_rollout, thrown_path_clearance
+from fly360.train.ship import ship_run
 from fly360.train.trainer import Trainer, build_policy, lr_at, set_threads
 
 set_threads(1)
@@ -101,6 +102,8 @@ def test_bad_config_is_refused_with_a_hint() -> None:
         build_policy(tiny(rig="cube"))
     with pytest.raises(Fly360Error, match="launch_elevation"):
         tiny(launch_elevation=(10.0, 95.0))
+    with pytest.raises(Fly360Error, match="ema_decay"):
+        tiny(ema_decay=1.0)
 
 
 def test_loss_weights_are_set_one_by_one_over_the_preset() -> None:
@@ -451,6 +454,47 @@ def test_resume_reproduces_the_uninterrupted_run(tmp_path: Path) -> None:
     for pa, pb in zip(a.policy.parameters(), b.policy.parameters(), strict=True):
         assert torch.equal(pa, pb)
     assert [r["total"] for r in _rows(tmp_path / "a")] == [r["total"] for r in _rows(tmp_path / "b")]
+
+
+def test_weight_average_is_the_moving_average_resumes_exactly_and_is_what_ships(tmp_path: Path) -> None:
+    decay = 0.6
+    cfg = tiny(iterations=4, val_every=0, ema_decay=decay)
+    a = Trainer(cfg, tmp_path / "a")
+    expected: list[torch.Tensor] | None = None
+    for k in range(1, 5):
+        a.run(until=k, progress=False)
+        now = [p.detach().clone() for p in a.policy.parameters()]
+        if expected is not None:
+            now = [decay * e + (1 - decay) * p for e, p in zip(expected, now, strict=True)]
+        expected = now
+    assert expected is not None
+    average = list(a.ema.module.parameters())
+    for e, m in zip(expected, average, strict=True):
+        torch.testing.assert_close(m, e)
+    last = list(a.policy.parameters())
+    assert any(not torch.equal(m, p) for m, p in zip(average, last, strict=True))  # not the last weights
+    # resumed halfway, the average comes out the same as the uninterrupted run's
+    b = Trainer(cfg, tmp_path / "b")
+    b.run(until=2, progress=False)
+    b = Trainer(cfg, tmp_path / "b", resume=True)
+    b.run(progress=False)
+    for m, n in zip(average, b.ema.module.parameters(), strict=True):
+        assert torch.equal(m, n)
+    # a run keeps the average beside the last weights; shipping takes the average unless told otherwise
+    assert main(["ship", str(tmp_path / "a"), "--out", str(tmp_path / "w-ema")]) == 0
+    assert main(["ship", str(tmp_path / "a"), "--out", str(tmp_path / "w-last"), "--weights", "last"]) == 0
+    name, first = next(iter(a.policy.state_dict().items()))
+    assert torch.equal(load(tmp_path / "w-ema").state_dict()[name], a.ema.module.state_dict()[name])
+    assert torch.equal(load(tmp_path / "w-last").state_dict()[name], first)
+    info = json.loads((tmp_path / "w-ema" / "training.json").read_text())
+    assert (info["weights"], info["config"]["ema_decay"]) == ("ema", decay)
+    # without an average: "auto" ships the last weights, "ema" says there is none
+    plain = tmp_path / "plain"
+    Trainer(tiny(iterations=1, val_every=0), plain).run(progress=False)
+    assert main(["ship", str(plain), "--out", str(tmp_path / "w-plain")]) == 0
+    assert json.loads((tmp_path / "w-plain" / "training.json").read_text())["weights"] == "last"
+    with pytest.raises(Fly360Error, match="no moving average"):
+        ship_run(plain, tmp_path / "w-none", weights="ema")
 
 
 def test_atomic_directory_replaces_only_a_complete_write(tmp_path: Path) -> None:

@@ -182,8 +182,8 @@ class SphereConv2d(nn.Module):
             self._csr = _csr_matrix(self.index, self.weights, self.height * self.width, self.out_size, self.kernel_size)
         ho, wo = self.out_size
         kk = self.kernel_size**2
-        taps = torch.sparse.mm(self._csr, x.reshape(b * ch, -1).t().to(self._csr.dtype))  # (Ho Wo kk, B C)
-        taps = taps.reshape(ho * wo, kk, b, ch).permute(2, 0, 1, 3).reshape(b * ho * wo, kk * ch).to(x.dtype)
+        taps = torch.sparse.mm(self._csr, x.reshape(b * ch, -1).t())  # (Ho Wo kk, B C); float32 (_use_sparse)
+        taps = taps.reshape(ho * wo, kk, b, ch).permute(2, 0, 1, 3).reshape(b * ho * wo, kk * ch)
         w = self.weight.permute(0, 2, 3, 1).reshape(self.out_ch, kk * ch)
         y = taps @ w.t() if self.bias is None else torch.addmm(self.bias, taps, w.t())
         return y.reshape(b, ho, wo, self.out_ch).permute(0, 3, 1, 2)

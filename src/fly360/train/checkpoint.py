@@ -1,6 +1,7 @@
 """Trainer checkpoints: the policy (``fly360.policies.save``) plus optimiser and RNG state, never pickle.
 
-Layout of ``RUN/checkpoint/``: ``policy/`` (model.safetensors + config.json), ``trainer.safetensors``
+Layout of ``RUN/checkpoint/``: ``policy/`` (model.safetensors + config.json), with ``ema_decay`` set also
+``policy_ema/`` (the moving average of the weights, the same format), ``trainer.safetensors``
 (AdamW moments and step counts as ``opt.<param index>.<key>``, torch RNG states as ``rng.*``) and
 ``trainer.json`` (iteration, optimiser hyper-parameters, elapsed time). A checkpoint is written to
 ``checkpoint.tmp`` and renamed over the previous one, so a run killed while saving keeps the last good one.
@@ -17,20 +18,32 @@ from typing import Any
 
 import torch
 from safetensors.torch import load_file, save_file
+from torch.optim.swa_utils import AveragedModel
 
 from fly360.errors import Fly360Error
 from fly360.policies import Policy, save
 
 CHECKPOINT_DIR = "checkpoint"
 STATE_TENSORS, STATE_JSON = "trainer.safetensors", "trainer.json"
+POLICY, POLICY_EMA = "policy", "policy_ema"
 
 
-def save_checkpoint(run_dir: Path, policy: Policy, optimizer: torch.optim.Optimizer, info: dict[str, Any]) -> Path:
+def save_checkpoint(
+    run_dir: Path,
+    policy: Policy,
+    optimizer: torch.optim.Optimizer,
+    info: dict[str, Any],
+    ema: AveragedModel | None = None,
+) -> Path:
     """Write the checkpoint of ``run_dir`` atomically; ``info`` (JSON) must hold at least ``iteration``."""
     final = run_dir / CHECKPOINT_DIR
     with atomic_directory(final) as tmp:
         tmp.mkdir(parents=True)
-        save(policy, tmp / "policy", iteration=int(info["iteration"]))
+        save(policy, tmp / POLICY, iteration=int(info["iteration"]))
+        if ema is not None:
+            updates = int(ema.n_averaged)
+            save(ema.module, tmp / POLICY_EMA, iteration=int(info["iteration"]), ema_updates=updates)
+            info = {**info, "ema_updates": updates}
         sd = optimizer.state_dict()
         tensors = optimizer_tensors(sd)
         tensors["rng.torch_cpu"] = torch.get_rng_state()
@@ -77,8 +90,11 @@ def has_checkpoint(run_dir: Path) -> bool:
     return (run_dir / CHECKPOINT_DIR / STATE_JSON).is_file()
 
 
-def load_checkpoint(run_dir: Path, policy: Policy, optimizer: torch.optim.Optimizer) -> dict[str, Any]:
-    """Restore ``policy`` and ``optimizer`` in place from ``run_dir``'s checkpoint; returns its ``info``."""
+def load_checkpoint(
+    run_dir: Path, policy: Policy, optimizer: torch.optim.Optimizer, ema: AveragedModel | None = None
+) -> dict[str, Any]:
+    """Restore ``policy``, ``optimizer`` (and ``ema``) in place from ``run_dir``'s checkpoint; returns its
+    ``info``."""
     from fly360.policies import load, read_config
 
     ck = run_dir / CHECKPOINT_DIR
@@ -88,14 +104,18 @@ def load_checkpoint(run_dir: Path, policy: Policy, optimizer: torch.optim.Optimi
         meta = json.loads((ck / STATE_JSON).read_text())
     except json.JSONDecodeError as exc:
         raise Fly360Error(f"{ck / STATE_JSON}: invalid JSON ({exc})") from None
-    saved = read_config(ck / "policy")
+    saved = read_config(ck / POLICY)
     if saved["method"] != policy.name or saved["overrides"] != policy.overrides:
         raise Fly360Error(
             f"{ck}: the checkpoint holds {saved['method']!r} with {saved['overrides']}, this run builds "
             f"{policy.name!r} with {policy.overrides}: use the run's own --method/--preset or a new --out"
         )
-    trained = load(ck / "policy")
-    policy.load_state_dict(trained.state_dict())
+    policy.load_state_dict(load(ck / POLICY).state_dict())
+    if ema is not None:
+        if not (ck / POLICY_EMA).is_dir() or "ema_updates" not in meta:
+            raise Fly360Error(f"{ck}: no {POLICY_EMA}/ (the run kept no weight average): resume without ema_decay")
+        ema.module.load_state_dict(load(ck / POLICY_EMA).state_dict())
+        ema.n_averaged.fill_(int(meta["ema_updates"]))
     tensors = load_file(str(ck / STATE_TENSORS))
     restore_optimizer(optimizer, tensors, meta["param_groups"], ck)
     torch.set_rng_state(tensors["rng.torch_cpu"])

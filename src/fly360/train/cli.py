@@ -10,6 +10,7 @@ from typing import Any
 
 from fly360.errors import Fly360Error
 from fly360.train.config import DEVICES, PRESETS, YAW_STRATEGIES, TrainConfig, field_names, preset
+from fly360.train.ship import WEIGHTS
 
 EXPLICIT = ("method", "yaw", "seed", "device", "iterations")  # flags that map straight onto TrainConfig fields
 
@@ -93,9 +94,9 @@ def cmd_plot(args: argparse.Namespace) -> int:
 def cmd_ship(args: argparse.Namespace) -> int:
     from fly360.train.ship import ship_run
 
-    dest = ship_run(args.run, args.out, allow_unfinished=args.allow_unfinished)
+    dest = ship_run(args.run, args.out, allow_unfinished=args.allow_unfinished, weights=args.weights)
     info = json.loads((dest / "training.json").read_text())
-    done = f"{info['iterations']} iterations, {info['wall_clock_min']} min"
+    done = f"{info['iterations']} iterations, {info['wall_clock_min']} min, {info['weights']} weights"
     print(f"{dest}: {info['method']} ({info['yaw']} yaw), {done}")
     return 0
 
@@ -123,4 +124,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("run", type=Path, help="training run directory")
     s.add_argument("--out", type=Path, required=True, help="destination, e.g. weights/fly360")
     s.add_argument("--allow-unfinished", action="store_true", help="ship a run that stopped before its schedule ended")
+    s.add_argument("--weights", choices=WEIGHTS, default="auto",
+                   help="last: the last step's weights; ema: their moving average (runs with ema_decay); "
+                        "auto (default): the average where the run kept one")  # fmt: skip
     s.set_defaults(func=cmd_ship)

@@ -44,6 +44,9 @@ class TrainConfig:
     lr_final_ratio: float = 0.01  # cosine schedule ends at lr * ratio
     weight_decay: float = 0.01  # AdamW default
     grad_clip: float = 1.0  # max global gradient norm (not in the paper; differentiable-physics gradients spike)
+    # >0: also keep an exponential moving average of the weights (Polyak averaging, updated after every step with
+    # this decay; not in the paper), which the checkpoint holds beside the last weights and `fly360 ship` ships
+    ema_decay: float = 0.0
     loss: LossWeights = field(default_factory=LossWeights)
     # --- memory ---
     tbptt_window: int = 0  # >0: back-propagate in windows of this many steps (state detached between them)
@@ -165,6 +168,8 @@ def _validate(c: TrainConfig) -> None:
         value = getattr(c, name)
         if not isinstance(value, int | float) or not math.isfinite(value) or value <= 0:
             raise Fly360Error(f"training option {name} must be a positive number, got {value!r}")
+    if not (isinstance(c.ema_decay, int | float) and 0.0 <= c.ema_decay < 1.0):
+        raise Fly360Error(f"training option ema_decay must be in [0, 1) (0: off), got {c.ema_decay!r}")
     d = c.val_launch_distance
     if d is not None and (isinstance(d, bool) or not isinstance(d, int | float) or not math.isfinite(d) or d <= 0):
         raise Fly360Error(f"training option val_launch_distance must be a positive number or null, got {d!r}")

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import torch
 import torch.distributed as dist
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from fly360.control import PolicyController, RenderSettings
 from fly360.errors import Fly360Error
@@ -93,6 +94,9 @@ class Trainer:
         self.policy = build_policy(cfg).to(self.device)
         self.policy.train()
         self.optimizer = torch.optim.AdamW(self.policy.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        self.ema = None  # the moving average of the weights (every rank keeps the same one)
+        if cfg.ema_decay > 0:
+            self.ema = AveragedModel(self.policy, multi_avg_fn=get_ema_multi_avg_fn(cfg.ema_decay))
         self.sim = SimConfig(yaw_mode=cfg.yaw_mode, randomize=cfg.randomize_dynamics)
         self.controller = PolicyController(
             self.policy,
@@ -103,7 +107,7 @@ class Trainer:
         self.last_val: dict[str, float] = {}
         self.local_loss = math.nan
         if resume:
-            info = load_checkpoint(self.run_dir, self.policy, self.optimizer)
+            info = load_checkpoint(self.run_dir, self.policy, self.optimizer, self.ema)
             self.iteration, self.elapsed = int(info["iteration"]), float(info.get("elapsed_s", 0.0))
             self.last_val = info.get("last_val", {})
         if self.world_size > 1:
@@ -153,6 +157,8 @@ class Trainer:
         grad_norm = float(torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip if cfg.grad_clip > 0 else math.inf))
         if math.isfinite(grad_norm):
             self.optimizer.step()
+            if self.ema is not None:
+                self.ema.update_parameters(self.policy)
         self.iteration += 1
         metrics = result.metrics(cfg.drone_radius)
         self.local_loss = result.terms["total"]  # this rank's own batch (before averaging over ranks)
@@ -208,7 +214,7 @@ class Trainer:
         if self.rank == 0:
             info = {"iteration": self.iteration, "elapsed_s": self.elapsed, "last_val": self.last_val,
                     "world_size": self.world_size}  # fmt: skip
-            save_checkpoint(self.run_dir, self.policy, self.optimizer, info)
+            save_checkpoint(self.run_dir, self.policy, self.optimizer, info, self.ema)
 
     def run(self, until: int | None = None, progress: bool = True) -> list[dict[str, Any]]:
         """Train up to iteration ``until`` (default: the config's last); checkpoint periodically and at the end."""
