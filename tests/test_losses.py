@@ -86,3 +86,21 @@ def test_path_term_is_off_by_default_and_follows_its_formula() -> None:
     expected = 0.7 * float(((1 - path).clamp_min(0) ** 2 * speed.clamp_min(1.0)).mean())
     assert math.isclose(terms["path"].item(), expected, rel_tol=1e-12) and expected > 0
     assert torch.isclose(terms["total"], sum(v for k, v in terms.items() if k != "total"))
+
+
+def test_pull_term_is_the_missing_half_of_the_full_tracking_gradient() -> None:
+    r = _rollout()
+    assert rollout_loss(**r)["pull"] == 0
+    on = {k: v.clone().requires_grad_(k in ("velocity", "target_velocity")) for k, v in r.items()}
+    terms = rollout_loss(**on, weights=LossWeights(pull=1.0))
+    assert math.isclose(terms["pull"].item(), terms["tracking"].item(), rel_tol=1e-12)  # the same value
+    (terms["tracking"] + terms["pull"]).backward()
+    full = {k: v.clone().requires_grad_(k in ("velocity", "target_velocity")) for k, v in r.items()}
+    diff = causal_moving_average(full["velocity"], 30) - full["target_velocity"]
+    torch.nn.functional.smooth_l1_loss(diff, torch.zeros_like(diff), reduction="none").sum(-1).mean().backward()
+    for k in ("velocity", "target_velocity"):
+        torch.testing.assert_close(on[k].grad, full[k].grad)
+    # the tracking term alone takes no gradient through the target
+    alone = {k: v.clone().requires_grad_(k in ("velocity", "target_velocity")) for k, v in r.items()}
+    rollout_loss(**alone)["total"].backward()
+    assert alone["target_velocity"].grad is None or torch.all(alone["target_velocity"].grad == 0)

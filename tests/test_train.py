@@ -361,6 +361,17 @@ def test_truncated_windows_keep_the_loss_value_and_checkpointing_keeps_gradients
         assert torch.allclose(a, p.grad, rtol=1e-4, atol=1e-7)
 
 
+def test_pull_term_reaches_the_policy_through_the_rollout() -> None:
+    cfg = tiny(rollout_steps=20)
+    off, g_off = _rollout(cfg)
+    on, g_on = _rollout(cfg, weights=LossWeights(pull=1.0))
+    assert off.terms["pull"] == 0 and on.terms["pull"] > 0
+    assert on.terms["tracking"] == pytest.approx(off.terms["tracking"], rel=1e-6)  # the same rollout, one more term
+    assert on.terms["pull"] == pytest.approx(on.terms["tracking"], rel=1e-6)
+    assert all(torch.isfinite(g).all() for g in g_on)
+    assert any(not torch.allclose(a, b) for a, b in zip(g_on, g_off, strict=True))  # the term changes the gradient
+
+
 def test_path_term_reaches_the_policy_through_the_rollout() -> None:
     cfg = tiny(rollout_steps=20, launch_count=(2, 2), launch_speed=(4.0, 4.0), launch_distance=(3.0, 3.0))
     off, _ = _rollout(cfg)

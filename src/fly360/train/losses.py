@@ -34,6 +34,11 @@ class LossWeights:
     # scored worse on the benchmark (docs/training.md, seventh session)
     path: float = 0.0
     path_horizon: float = 2.0
+    # not in the paper, off in every preset: the tracking term differentiated through the target velocity
+    # (goal - p, clipped) instead of through the velocity, i.e. a pull back toward the goal point. The paper's
+    # tracking term (as we read it) gives no gradient for where a dodge leaves the drone; pull = tracking adds
+    # exactly the missing half of the full tracking gradient
+    pull: float = 0.0
 
     def __post_init__(self) -> None:
         for name, value in self.as_dict().items():
@@ -84,7 +89,8 @@ def rollout_loss(
     velocity, target_velocity, acceleration, velocity_estimate: ``(T, B, 3)`` world (or any common) frame.
     clearance: ``(T, B)`` distance to the nearest obstacle minus the episode's safety margin (``d``).
     approach_speed: ``(T, B)`` speed toward the nearest obstacle (clamped to >= 1 and detached here).
-    dt: ``(T, B)`` or ``(T, 1)`` step durations, for the jerk.
+    dt: ``(T, B)`` or ``(T, 1)`` step durations, for the jerk. The tracking term takes no gradient through
+    ``target_velocity``; the ``pull`` term takes only that one.
     path_clearance, path_speed: ``(T, B)`` sideways clearance (margin subtracted, ``+inf`` where none) from the
     path of the most threatening thrown sphere, and that sphere's speed; needed when ``weights.path > 0``.
     """
@@ -93,7 +99,11 @@ def rollout_loss(
     if not 0 <= c < velocity.shape[0]:
         raise ValueError(f"context must be in [0, {velocity.shape[0]}), got {context}")
     v_avg = causal_moving_average(velocity, w.moving_average_steps)[c:]
-    tracking = F.smooth_l1_loss(v_avg, target_velocity[c:], reduction="none").sum(-1).mean()
+    target = target_velocity[c:]
+    tracking = F.smooth_l1_loss(v_avg, target.detach(), reduction="none").sum(-1).mean()
+    pull = torch.zeros((), dtype=velocity.dtype, device=velocity.device)
+    if w.pull > 0:
+        pull = F.smooth_l1_loss(v_avg.detach(), target, reduction="none").sum(-1).mean()
     v_to = approach_speed[c:].detach().clamp_min(w.min_approach_speed)
     avoid = (F.relu(1.0 - clearance[c:]).square() * v_to).mean()
     collide = (F.softplus(-w.collide_sharpness * clearance[c:]) * v_to).mean()
@@ -117,6 +127,7 @@ def rollout_loss(
         "jerk": w.jerk * jerk,
         "velocity_prediction": w.velocity_prediction * vpred,
         "path": w.path * path,
+        "pull": w.pull * pull,
     }
     terms["total"] = sum(terms.values())
     return terms

@@ -164,7 +164,8 @@ def run_rollout(
                 rec["p_prev"].append(state.p)
                 rec["p_next"].append(new.p)
                 rec["v"].append(new.v)
-                rec["target"].append(target_velocity(new, goal, episodes.max_speed).detach())
+                target = target_velocity(new, goal, episodes.max_speed)  # differentiated by the pull term only
+                rec["target"].append(target if weights.pull > 0 else target.detach())
                 rec["u"].append(u)
                 rec["v_hat"].append(v_hat)
                 rec["yaw"].append(state.yaw)

@@ -270,8 +270,9 @@ class Trainer:
 def _postfix(row: dict[str, Any], val: dict[str, float]) -> str:
     parts = [f"loss {row['total']:.3f}", f"trk {row['tracking']:.3f}", f"avoid {row['avoid']:.3f}",
              f"coll {row['collide']:.3f}", f"train-ok {row['train_success']:.2f}"]  # fmt: skip
-    if row.get("path"):
-        parts.insert(4, f"path {row['path']:.3f}")
+    for extra in ("path", "pull"):  # the terms beyond the paper's, when a run switches them on
+        if row.get(extra):
+            parts.insert(4, f"{extra} {row[extra]:.3f}")
     if val:
         parts.append(f"val-ok {val['val_success']:.2f} (hover {val['val_success_hover']:.2f})")
     return " ".join(parts)
