@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # Train the shipped weights: every method of the paper with the `quick` preset and seed 0, one after the other,
 # each resumed from its last checkpoint if its run directory exists. Finished runs are copied to weights/<name>.
+# Every run uses NPROC data-parallel ranks (default 2, one per core, 16 episodes each), as the shipped fly360 did:
+#   NPROC=1 scripts/train-weights.sh       # one process, half as many episodes per iteration (not benchmarked)
 #   scripts/train-weights.sh                 # all of them
 #   scripts/train-weights.sh zhang2025-cnn   # only the named ones
 # Runs land in runs/<name> (log in runs/<name>.log); `fly360 plot runs/<name>` draws a run's curves.
@@ -18,14 +20,18 @@ fisheye4 fisheye4 fixed-random
 vit-lstm vit-lstm free
 fly360-joint fly360-joint fixed-random"
 
+nproc=${NPROC:-2}
+[[ "$nproc" =~ ^[1-9][0-9]*$ ]] || { echo "NPROC must be a positive integer, got '$nproc'" >&2; exit 1; }
+train() { torchrun --standalone --nproc_per_node "$nproc" -m fly360.cli train "$@"; }
+
 want=" $* "
 while read -r name method yaw; do
   if [[ $# -gt 0 && "$want" != *" $name "* ]]; then continue; fi
   run="runs/$name"
   if [[ -f "$run/checkpoint/trainer.json" ]]; then
-    fly360 train --out "$run" --resume >>"runs/$name.log" 2>&1
+    train --out "$run" --resume >>"runs/$name.log" 2>&1
   else
-    fly360 train --method "$method" --preset quick --yaw "$yaw" --seed 0 --out "$run" >>"runs/$name.log" 2>&1
+    train --method "$method" --preset quick --yaw "$yaw" --seed 0 --out "$run" >>"runs/$name.log" 2>&1
   fi
   mkdir -p weights
   fly360 ship "$run" --out "weights/$name"
