@@ -46,6 +46,7 @@ class TrainConfig:
     grad_clip: float = 1.0  # max global gradient norm (not in the paper; differentiable-physics gradients spike)
     # >0: also keep an exponential moving average of the weights (Polyak averaging, updated after every step with
     # this decay; not in the paper), which the checkpoint holds beside the last weights and `fly360 ship` ships
+    # (0.99 on the quick preset scored no better than the last weights: docs/training.md, fifteenth session)
     ema_decay: float = 0.0
     loss: LossWeights = field(default_factory=LossWeights)
     # --- memory ---

@@ -37,7 +37,8 @@ class LossWeights:
     # not in the paper, off in every preset: the tracking term differentiated through the target velocity
     # (goal - p, clipped) instead of through the velocity, i.e. a pull back toward the goal point. The paper's
     # tracking term (as we read it) gives no gradient for where a dodge leaves the drone; pull = tracking adds
-    # exactly the missing half of the full tracking gradient
+    # exactly the missing half of the full tracking gradient. 1.0 and 0.25 on the quick preset held the drone
+    # nearer its point and scored worse on the benchmark (docs/training.md, fifteenth session)
     pull: float = 0.0
 
     def __post_init__(self) -> None:
