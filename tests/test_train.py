@@ -119,7 +119,7 @@ def test_loss_weights_are_set_one_by_one_over_the_preset() -> None:
     ("change", "message"),
     [({"avoid": -1.0}, "avoid must be a non-negative"), ({"collide": float("nan")}, "collide must be"),
      ({"collide_sharpness": 0.0}, "collide_sharpness must be a positive"), ({"tracking": "1"}, "tracking must be"),
-     ({"moving_average_steps": 2.5}, "moving_average_steps must be an integer")],
+     ({"moving_average_steps": 2.5}, "moving_average_steps must be a positive integer")],
 )  # fmt: skip
 def test_bad_loss_weights_are_refused_by_name(change: dict, message: str) -> None:
     with pytest.raises(Fly360Error, match=message):

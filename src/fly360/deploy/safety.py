@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fly360.deploy.mavlink import Autopilot, Telemetry
-from fly360.errors import Fly360Error
+from fly360.errors import Fly360Error, require_number
 
 
 @dataclass(frozen=True)
@@ -24,9 +24,7 @@ class Limits:
 
     def __post_init__(self) -> None:
         for name in ("max_speed", "max_accel"):
-            value = getattr(self, name)
-            if not math.isfinite(value) or value <= 0:
-                raise Fly360Error(f"--{name.replace('_', '-')} must be a positive number, got {value!r}")
+            require_number(getattr(self, name), f"--{name.replace('_', '-')}", positive=True)
 
 
 @dataclass(frozen=True)

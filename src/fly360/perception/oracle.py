@@ -22,7 +22,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from fly360.errors import Fly360Error
+from fly360.errors import Fly360Error, require_number
 from fly360.perception.base import DepthBackend, Panorama
 
 NOISE_MODELS = ("none", "gaussian", "realistic")
@@ -51,8 +51,7 @@ class OracleBackend:
             raise Fly360Error(f"unknown oracle noise model {noise!r}; expected one of {', '.join(NOISE_MODELS)}")
         for label, value in (("gamma", gamma), ("scale_sigma", scale_sigma), ("rel_sigma", rel_sigma),
                              ("edge_threshold", edge_threshold)):  # fmt: skip
-            if not math.isfinite(value) or value < 0:
-                raise Fly360Error(f"oracle {label} must be a finite number >= 0, got {value!r}")
+            require_number(value, f"oracle {label}")
         for label, value in (("edge_prob", edge_prob), ("hole_fraction", hole_fraction)):
             if not 0.0 <= value <= 1.0:
                 raise Fly360Error(f"oracle {label} must be in [0, 1], got {value!r}")

@@ -35,7 +35,7 @@ import torch
 from safetensors.torch import load_file, save_file
 from torch import Tensor
 
-from fly360.errors import Fly360Error
+from fly360.errors import Fly360Error, require_number
 from fly360.perception.depth_data import DataConfig, sample_batch
 from fly360.perception.panodepth import (
     CONFIG,
@@ -89,12 +89,9 @@ class DepthTrainConfig:
             value = getattr(self, name)
             if value is None and name == "iterations":
                 continue
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise Fly360Error(f"train-depth: {name} must be an integer >= {low}, got {value!r}")
+            require_number(value, f"train-depth: {name}", positive=low == 1, integer=True)
         for name in ("lr", "checkpoint_minutes") + (("minutes",) if self.minutes is not None else ()):
-            value = getattr(self, name)
-            if not isinstance(value, int | float) or not math.isfinite(value) or value <= 0:
-                raise Fly360Error(f"train-depth: {name} must be a positive number, got {value!r}")
+            require_number(getattr(self, name), f"train-depth: {name}", positive=True)
         self.network_config()  # validates
         self.data_config()
 

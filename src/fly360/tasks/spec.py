@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-from fly360.errors import Fly360Error
+from fly360.errors import Fly360Error, require_number
 from fly360.scene.generators import EVAL_ENVS, generate
 from fly360.scene.io import load_scene
 from fly360.scene.primitives import Scene
@@ -68,10 +67,8 @@ class TaskSpec:
         )
         if isinstance(spec.objects, bool) or not isinstance(spec.objects, int) or not 0 <= spec.objects <= 64:
             raise Fly360Error(f"objects must be an integer in 0..64, got {spec.objects!r}")
-        for name, lo in (("speed", 0.0), ("radius", 0.0), ("duration", 0.0), ("density", 0.0)):
-            value = getattr(spec, name)
-            if not isinstance(value, int | float) or not math.isfinite(value) or value <= lo:
-                raise Fly360Error(f"{name} must be a finite number > {lo:g}, got {value!r}")
+        for name in ("speed", "radius", "duration", "density"):
+            require_number(getattr(spec, name), name, positive=True)
         return spec
 
     @property

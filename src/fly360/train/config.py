@@ -10,11 +10,10 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
-from fly360.errors import Fly360Error
+from fly360.errors import Fly360Error, require_number
 from fly360.policies import REGISTRY
 from fly360.sim.obstacles import THROW_ELEVATION_BAND
 from fly360.train.losses import LossWeights
@@ -158,28 +157,19 @@ def _validate(c: TrainConfig) -> None:
     if c.device not in DEVICES:
         raise Fly360Error(f"unknown device {c.device!r}: use --device with one of {', '.join(DEVICES)}")
     for name in ("iterations", "batch_size", "rollout_steps", "val_batch", "val_steps"):
-        value = getattr(c, name)
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise Fly360Error(f"training option {name} must be a positive integer, got {value!r}")
+        require_number(getattr(c, name), f"training option {name}", positive=True, integer=True)
     for name in ("tbptt_window", "val_every", "threads", "val_launch_count", "seed"):
-        value = getattr(c, name)
-        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-            raise Fly360Error(f"training option {name} must be a non-negative integer, got {value!r}")
+        require_number(getattr(c, name), f"training option {name}", integer=True)
     for name in ("lr", "max_range", "val_launch_speed", "val_launch_radius", "drone_radius", "checkpoint_minutes"):
-        value = getattr(c, name)
-        if not isinstance(value, int | float) or not math.isfinite(value) or value <= 0:
-            raise Fly360Error(f"training option {name} must be a positive number, got {value!r}")
+        require_number(getattr(c, name), f"training option {name}", positive=True)
     if not (isinstance(c.ema_decay, int | float) and 0.0 <= c.ema_decay < 1.0):
         raise Fly360Error(f"training option ema_decay must be in [0, 1) (0: off), got {c.ema_decay!r}")
-    d = c.val_launch_distance
-    if d is not None and (isinstance(d, bool) or not isinstance(d, int | float) or not math.isfinite(d) or d <= 0):
-        raise Fly360Error(f"training option val_launch_distance must be a positive number or null, got {d!r}")
+    if c.val_launch_distance is not None:  # null: drawn from launch_distance
+        require_number(c.val_launch_distance, "training option val_launch_distance", positive=True)
     if not 0.0 <= c.val_goal_share <= 1.0:
         raise Fly360Error(f"training option val_goal_share must be in [0, 1], got {c.val_goal_share!r}")
     for name in ("lr_final_ratio", "weight_decay", "grad_clip", "depth_noise"):
-        value = getattr(c, name)
-        if not isinstance(value, int | float) or not math.isfinite(value) or value < 0:
-            raise Fly360Error(f"training option {name} must be a non-negative number, got {value!r}")
+        require_number(getattr(c, name), f"training option {name}")
     for f in fields(c):
         value = getattr(c, f.name)
         if f.name in ("episode_mix", "launch_elevation") or not (isinstance(value, tuple) and len(value) == 2):

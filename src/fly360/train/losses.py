@@ -6,14 +6,13 @@ averaged over time and batch, then weighted; ``rollout_loss`` returns each weigh
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from fly360.errors import Fly360Error
+from fly360.errors import require_number
 
 
 @dataclass(frozen=True)
@@ -44,12 +43,7 @@ class LossWeights:
     def __post_init__(self) -> None:
         for name, value in self.as_dict().items():
             positive = name in ("collide_sharpness", "path_horizon", "moving_average_steps")
-            number = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
-            if not number or value < 0 or (positive and value == 0):
-                kind = "a positive" if positive else "a non-negative"
-                raise Fly360Error(f"loss weight {name} must be {kind} number, got {value!r}")
-        if not isinstance(self.moving_average_steps, int):
-            raise Fly360Error(f"loss weight moving_average_steps must be an integer, got {self.moving_average_steps!r}")
+            require_number(value, f"loss weight {name}", positive=positive, integer=name == "moving_average_steps")
 
     def as_dict(self) -> dict[str, float]:
         return asdict(self)
