@@ -42,8 +42,10 @@ class FixedThrows(NamedTuple):
 
 
 @dataclass(frozen=True)
-class Launcher:
-    """Spheres thrown at the drones: ``K`` slots per environment, ``active`` where the episode uses them."""
+class TrainingLauncher:
+    """Spheres thrown at the drones in training: ``K`` slots per environment, ``active`` where the episode uses
+    them. The benchmark's thrower is :class:`fly360.tasks.launcher.Launcher` (fixed speed and distance, straight
+    throws at an aim point, no homing); this one draws every throw's settings per episode."""
 
     slots: Tensor  # (B, K) sphere slots in the SceneBatch
     active: Tensor  # (B, K) bool
@@ -56,7 +58,7 @@ class Launcher:
     throws: Tensor  # (B, K) number of throws so far
     homing: Tensor  # (B, K) m: a sphere farther than this re-aims at the drone every step (0: thrown straight)
 
-    def update(self, scenes: SceneBatch, state: DroneState) -> tuple[SceneBatch, Launcher]:
+    def update(self, scenes: SceneBatch, state: DroneState) -> tuple[SceneBatch, TrainingLauncher]:
         """Steer homing spheres, then throw every sphere whose time has come at the drone's current position and
         velocity."""
         if bool((self.homing > 0).any()):
@@ -140,7 +142,7 @@ class Episodes:
     max_speed: Tensor  # (B,)
     margin: Tensor  # (B,) safety margin r
     kind: Tensor  # (B,) HOVER / GOAL / MOVING
-    launcher: Launcher
+    launcher: TrainingLauncher
     seeds: list[int]
 
     @property
@@ -233,7 +235,7 @@ def sample_episodes(
     if homing_range[1] > 0:  # drawn last: runs without homing keep their random stream
         lo, hi = homing_range
         homing = lo + (hi - lo) * torch.rand((b, k_max), generator=gen)
-    launcher = Launcher(
+    launcher = TrainingLauncher(
         slots=slots,
         active=torch.as_tensor(np.arange(k_max)[None, :] < count[:, None]),
         speed=torch.as_tensor(speed, dtype=f32),
@@ -259,7 +261,7 @@ def sample_episodes(
 def to_device(ep: Episodes, device: torch.device | str) -> Episodes:
     """The same episodes with every tensor on ``device``."""
     lau = ep.launcher
-    launcher = Launcher(*(getattr(lau, f).to(device) for f in lau.__dataclass_fields__))
+    launcher = TrainingLauncher(*(getattr(lau, f).to(device) for f in lau.__dataclass_fields__))
     return Episodes(
         scenes=ep.scenes.to(device), start=ep.start.to(device), yaw=ep.yaw.to(device), goal=ep.goal.to(device),
         goal_velocity=ep.goal_velocity.to(device), max_speed=ep.max_speed.to(device), margin=ep.margin.to(device),

@@ -27,7 +27,7 @@ from fly360.scene.primitives import SceneBatch
 from fly360.sim import DroneState, SimConfig, clearance, reset, sample_dt, step
 from fly360.sim.clearance import path_clearance
 from fly360.sim.views import target_velocity
-from fly360.train.episodes import KIND_NAMES, Episodes, Launcher
+from fly360.train.episodes import KIND_NAMES, Episodes, TrainingLauncher
 from fly360.train.losses import LossWeights, rollout_loss
 
 CLEARANCE_CHUNK = 4096  # environments per batched clearance call (bounds its memory)
@@ -88,7 +88,7 @@ def batched_clearance(
 
 
 def thrown_path_clearance(
-    p: Tensor, scenes: list[SceneBatch], launcher: Launcher, horizon: float
+    p: Tensor, scenes: list[SceneBatch], launcher: TrainingLauncher, horizon: float
 ) -> tuple[Tensor, Tensor]:
     """Sideways clearance ``(T, B)`` of drones ``p`` ``(T, B, 3)`` from the nearest path of a thrown sphere due
     within ``horizon`` seconds, and that sphere's speed ``(T, B)``.
