@@ -19,7 +19,7 @@ import torch
 from fly360.bench.methods import REFERENCES, make_controller
 from fly360.bench.metrics import episode_metrics, summarize
 from fly360.control import Controller
-from fly360.errors import Fly360Error
+from fly360.errors import Fly360Error, require_number
 from fly360.outputs import output_dir
 from fly360.scene.io import save_scene
 from fly360.sim import up_vector
@@ -104,8 +104,7 @@ def run(setting: Setting, controller: Controller | None = None, *, duration: flo
     """Run every trial of ``setting`` as one batch and compute the metrics (``duration`` overrides the spec's)."""
     spec = setting.spec if duration is None else TaskSpec(**{**asdict(setting.spec), "duration": duration})
     setting = replace(setting, spec=spec.resolved())
-    if not isinstance(setting.trials, int) or setting.trials < 1:
-        raise Fly360Error(f"trials must be a positive integer, got {setting.trials!r}")
+    require_number(setting.trials, "trials", positive=True, integer=True)
     if controller is None:
         controller = make_controller(setting.method, setting.checkpoint, depth_noise=setting.depth_noise,
                                      seed=setting.seed, fast=setting.fast_policy, depth=setting.depth,

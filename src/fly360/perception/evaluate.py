@@ -22,7 +22,7 @@ from torch import Tensor
 
 from fly360 import outputs
 from fly360.cameras import erp_rig
-from fly360.errors import Fly360Error
+from fly360.errors import Fly360Error, require_number
 from fly360.geometry import rpy_deg_matrix
 from fly360.perception.base import DepthBackend, Panorama
 from fly360.render import render
@@ -113,8 +113,7 @@ def evaluate(backend: DepthBackend, *, env: str = "park", worlds: int = 4, views
              height: int = 128, max_range: float = 30.0, example: Path | None = None) -> dict:  # fmt: skip
     """Accuracy per world and overall, and batch-1 latency, of ``backend`` (see the module docstring)."""
     for label, value in (("worlds", worlds), ("views", views), ("height", height)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise Fly360Error(f"depth-eval: {label} must be a positive integer, got {value!r}")
+        require_number(value, f"depth-eval: {label}", positive=True, integer=True)
     total, rows, times = MetricSums(), [], []
     with torch.no_grad():
         for i in range(worlds):

@@ -55,8 +55,7 @@ class OracleBackend:
         for label, value in (("edge_prob", edge_prob), ("hole_fraction", hole_fraction)):
             if not 0.0 <= value <= 1.0:
                 raise Fly360Error(f"oracle {label} must be in [0, 1], got {value!r}")
-        if not math.isfinite(max_range) or max_range <= 0:
-            raise Fly360Error(f"oracle max_range must be a positive number of metres, got {max_range!r}")
+        require_number(max_range, "oracle max_range (metres)", positive=True)
         if hole_size < 1:
             raise Fly360Error(f"oracle hole_size must be a positive number of pixels, got {hole_size!r}")
         self.noise, self.gamma, self.max_range = noise, float(gamma), float(max_range)
@@ -101,8 +100,7 @@ class GaussianNoise:
     """Any backend's estimate through the paper's noise model (robustness studies on a learned backend)."""
 
     def __init__(self, inner: DepthBackend, gamma: float, seed: int = 0) -> None:
-        if not math.isfinite(gamma) or gamma < 0:
-            raise Fly360Error(f"depth noise gamma must be a finite number >= 0, got {gamma!r}")
+        require_number(gamma, "depth noise gamma")
         self.inner, self.gamma = inner, float(gamma)
         self.name = f"{inner.name}+noise"
         self.generator = torch.Generator().manual_seed(int(seed))

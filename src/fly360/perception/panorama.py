@@ -22,7 +22,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from fly360.cameras import Rig, erp_rig
-from fly360.errors import Fly360Error
+from fly360.errors import Fly360Error, require_number
 
 Mode = Literal["bilinear", "nearest"]
 
@@ -33,8 +33,7 @@ class Stitcher:
     def __init__(self, src: Rig, height: int) -> None:
         if not isinstance(src, Rig):
             raise Fly360Error(f"stitcher: source must be a fly360.cameras.Rig, got {type(src).__name__}")
-        if isinstance(height, bool) or not isinstance(height, int) or height < 1:
-            raise Fly360Error(f"stitcher: ERP height must be a positive integer, got {height!r}")
+        require_number(height, "stitcher: ERP height", positive=True, integer=True)
         try:
             hs, ws = src.image_shape
         except ValueError as exc:

@@ -19,7 +19,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from fly360.errors import Fly360Error
+from fly360.errors import Fly360Error, require_number
 from fly360.perception.base import Panorama
 
 DEFAULT_MODEL = "lpiccinelli/unik3d-vitl"
@@ -59,8 +59,7 @@ class UniK3DBackend:
     ) -> None:
         if resolution_level is not None and not (isinstance(resolution_level, int) and 0 <= resolution_level <= 9):
             raise Fly360Error(f"UniK3D resolution_level must be an integer in 0..9, got {resolution_level!r}")
-        if isinstance(input_height, bool) or not isinstance(input_height, int) or input_height < 1:
-            raise Fly360Error(f"UniK3D input_height must be a positive integer, got {input_height!r}")
+        require_number(input_height, "UniK3D input_height", positive=True, integer=True)
         model_cls, self._spherical = _import_unik3d()
         source = DEFAULT_MODEL if checkpoint is None else str(checkpoint)
         looks_local = checkpoint is not None and (

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -10,7 +9,7 @@ import torch
 from torch import Tensor
 
 from fly360.cameras import Rig
-from fly360.errors import Fly360Error
+from fly360.errors import Fly360Error, require_number
 from fly360.render.brute import render_torch, world_directions
 from fly360.render.common import rig_tables
 from fly360.render.shading import shade
@@ -91,5 +90,4 @@ def _check(scenes: SceneBatch, rig: Rig, position: Tensor, rotation: Tensor, max
             )
         if not value.is_floating_point() or not bool(torch.isfinite(value).all()):
             raise Fly360Error(f"render: {name} must be finite floating-point values (got NaN/inf or integers)")
-    if not isinstance(max_range, int | float) or not math.isfinite(max_range) or max_range <= 0:
-        raise Fly360Error(f"render: max_range must be a positive finite number of metres, got {max_range!r}")
+    require_number(max_range, "render: max_range (metres)", positive=True)

@@ -10,7 +10,7 @@ import torch
 from torch import Tensor
 
 from fly360.control import Situation
-from fly360.errors import Fly360Error
+from fly360.errors import require_number
 from fly360.scene.distance import nearest_obstacle
 from fly360.scene.primitives import Scene, SceneBatch
 from fly360.sim import DroneState, SimConfig, reset, resolve_collisions, sample_dt, step
@@ -52,8 +52,7 @@ class TaskBatch:
     def __init__(self, spec: TaskSpec, trials: int, seed: int, *, cfg: SimConfig | None = None,
                  drone_radius: float = DRONE_RADIUS, safety_radius: float = SAFETY_RADIUS) -> None:  # fmt: skip
         self.spec = spec.resolved()
-        if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
-            raise Fly360Error(f"trials must be a positive integer, got {trials!r}")
+        require_number(trials, "trials", positive=True, integer=True)
         self.trials, self.seed = trials, int(seed)
         self.cfg = cfg or SimConfig(yaw_mode="track")
         self.drone_radius, self.safety_radius = drone_radius, safety_radius

@@ -12,13 +12,12 @@ Determinism: the random stream is ``numpy.random.default_rng([crc32(env), seed])
 from __future__ import annotations
 
 import inspect
-import math
 import zlib
 from collections.abc import Callable
 
 import numpy as np
 
-from fly360.errors import Fly360Error
+from fly360.errors import Fly360Error, require_number
 from fly360.scene.generators import factory, forest, park, train, urban
 from fly360.scene.generators.builder import CLEARANCE, SPAWN_COUNT, SPAWN_HEIGHTS, find_spawn_points
 from fly360.scene.primitives import Scene
@@ -43,14 +42,8 @@ def generate(env: str, seed: int, density: float = 1.0, *, spawn_count: int = SP
     generate faster (the free-space check dominates the cost)."""
     if env not in ENVS:
         raise Fly360Error(f"unknown env {env!r} (one of {', '.join(ENVS)})")
-    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-        raise Fly360Error(f"seed must be a non-negative integer, got {seed!r}")
-    if (
-        isinstance(density, bool)
-        or not isinstance(density, int | float)
-        or not (math.isfinite(density) and density > 0)
-    ):
-        raise Fly360Error(f"density must be a finite number > 0, got {density!r}")
+    require_number(seed, "seed", integer=True)
+    require_number(density, "density", positive=True)
     fn = ENVS[env]
     try:
         inspect.signature(fn).bind(None, "", 1.0, **options)
@@ -60,8 +53,7 @@ def generate(env: str, seed: int, density: float = 1.0, *, spawn_count: int = SP
             f"env {env!r} takes options {', '.join(allowed) or '(none)'}; got {', '.join(options)}"
         ) from None
     rng = np.random.default_rng([zlib.crc32(env.encode()), int(seed)])
-    if isinstance(spawn_count, bool) or not isinstance(spawn_count, int) or spawn_count < 0:
-        raise Fly360Error(f"spawn_count must be a non-negative integer, got {spawn_count!r}")
+    require_number(spawn_count, "spawn_count", integer=True)
     scene = fn(rng, f"{env}-{int(seed):04d}", float(density), **options)
     scene.spawn_points = find_spawn_points(scene, rng, count=spawn_count)
     return scene
