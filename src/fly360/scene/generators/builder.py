@@ -165,9 +165,10 @@ def find_spawn_points(
         with torch.no_grad():
             d = signed_distance(torch.from_numpy(part).float()[None], batch)[0].numpy()
         for p in part[d >= clearance + _SLACK]:
-            if all(np.linalg.norm(p - q) >= separation for q in chosen):
+            if not chosen or np.linalg.norm(np.asarray(chosen) - p, axis=1).min() >= separation:
                 chosen.append(p)
+                if len(chosen) == count:
+                    break
         if len(chosen) >= count:
             break
-    chosen = chosen[:count]
     return [(float(p[0]), float(p[1]), float(p[2])) for p in chosen]
