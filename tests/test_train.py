@@ -273,6 +273,29 @@ def test_homing_spheres_re_aim_at_a_drone_that_moved_until_their_last_metres() -
     assert torch.equal(after.sphere_velocity.gather(1, idx)[:, 0], before)  # within 2 m: it flies straight on
 
 
+def test_a_share_of_the_spheres_flies_straight_while_the_others_home() -> None:
+    from fly360.sim import reset
+
+    seeds = list(range(40, 104))
+    homing = tiny(launch_count=(3, 3), launch_distance=(6.0, 8.0), launch_homing=(2.0, 2.0))
+    ep0 = sample_episodes(homing, np.random.default_rng(3), seeds, kinds=[HOVER] * 64)
+    ep = sample_episodes(homing.replace(launch_straight_share=0.4), np.random.default_rng(3), seeds, kinds=[HOVER] * 64)
+    straight = ep.launcher.homing == 0.0
+    assert torch.equal(ep0.launcher.directions, ep.launcher.directions)  # the share is drawn after the rest
+    assert bool((ep.launcher.homing[~straight] == 2.0).all()) and not bool((ep0.launcher.homing == 0.0).any())
+    assert 0.25 < float(straight.float().mean()) < 0.55  # 192 spheres, 40% expected
+    state = reset(ep.start, SimConfig(randomize=False))
+    state = dataclasses.replace(state, t=torch.full((64,), 10.0))
+    scenes, launcher = ep.launcher.update(ep.scenes, state)  # every sphere thrown
+    idx = launcher.slots[..., None].expand(-1, -1, 3)
+    moved = dataclasses.replace(state, p=state.p + torch.tensor([0.0, 1.0, 0.0]))
+    steered, _ = launcher.update(scenes, moved)
+    turned = (steered.sphere_velocity.gather(1, idx) != scenes.sphere_velocity.gather(1, idx)).any(-1)
+    assert torch.equal(turned, ~straight)  # only the homing spheres re-aim at the drone that stepped aside
+    with pytest.raises(Fly360Error, match="launch_straight_share"):
+        tiny(launch_straight_share=1.5)
+
+
 def test_homing_spheres_aimed_off_the_drone_keep_their_miss_distance_when_they_re_aim() -> None:
     from fly360.sim import reset
 

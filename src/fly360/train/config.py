@@ -81,6 +81,10 @@ class TrainConfig:
     # a sphere farther than this from the drone (m) re-aims at it every step, then flies straight (0: straight
     # throws): a drone that keeps moving about is missed by straight throws without seeing them, not by these
     launch_homing: Range = (0.0, 0.0)
+    # with launch_homing on, the share of the thrown spheres (drawn per episode and sphere) that fly straight
+    # all the way instead: the benchmark throws straight at where the drone would be, which a drone at rest
+    # meets and a drifting one mostly does not
+    launch_straight_share: float = 0.0
     # --- validation (fixed seeds, no gradient) ---
     val_every: int = 100  # iterations (0: never)
     val_batch: int = 32  # hover with thrown spheres, and goal flights (with the same spheres)
@@ -166,8 +170,11 @@ def _validate(c: TrainConfig) -> None:
         raise Fly360Error(f"training option ema_decay must be in [0, 1) (0: off), got {c.ema_decay!r}")
     if c.val_launch_distance is not None:  # null: drawn from launch_distance
         require_number(c.val_launch_distance, "training option val_launch_distance", positive=True)
-    if not 0.0 <= c.val_goal_share <= 1.0:
-        raise Fly360Error(f"training option val_goal_share must be in [0, 1], got {c.val_goal_share!r}")
+    for name in ("val_goal_share", "launch_straight_share"):
+        share = getattr(c, name)
+        require_number(share, f"training option {name}")
+        if not 0.0 <= share <= 1.0:
+            raise Fly360Error(f"training option {name} must be in [0, 1], got {share!r}")
     for name in ("lr_final_ratio", "weight_decay", "grad_clip", "depth_noise"):
         require_number(getattr(c, name), f"training option {name}")
     for f in fields(c):
