@@ -235,9 +235,9 @@ def sample_episodes(
     if homing_range[1] > 0:  # drawn last: runs without homing keep their random stream
         lo, hi = homing_range
         homing = lo + (hi - lo) * torch.rand((b, k_max), generator=gen)
-        share = cfg.launch_straight_share if launch is None else 0.0
-        if share > 0:  # drawn after the homing distances: runs without straight throws keep their stream
-            homing = torch.where(torch.rand((b, k_max), generator=gen) < share, 0.0, homing)
+        if cfg.launch_straight_share > 0:  # drawn after the homing distances: runs without it keep their stream
+            straight = torch.rand((b, k_max), generator=gen) < cfg.launch_straight_share
+            homing = torch.where(straight, 0.0, homing)
     launcher = TrainingLauncher(
         slots=slots,
         active=torch.as_tensor(np.arange(k_max)[None, :] < count[:, None]),
