@@ -25,7 +25,7 @@ import json
 
 import numpy as np
 
-from fly360.bench.metrics import contact_onsets
+from fly360.bench.metrics import contact_onsets, success_interval
 from fly360.bench.protocol import Run, Setting, run
 from fly360.scene.primitives import PAD_POSITION
 from fly360.tasks import TaskSpec
@@ -136,9 +136,13 @@ def main() -> None:
         flights += throws(result.record)
         per_seed.append({"seed": seed, "successes": result.summary["successes"], "contacts": len(found)})
         print(result.line(), flush=True)
+    successes, trials = sum(s["successes"] for s in per_seed), args.trials * len(per_seed)
     summary = {"checkpoint": args.checkpoint, "setting": result.setting.label(), "per_seed": per_seed,
-               "successes": sum(s["successes"] for s in per_seed), "trials": args.trials * len(per_seed),
+               "successes": successes, "trials": trials,
+               "sr_interval95": [round(x, 3) for x in success_interval(successes, trials)],
                "contacts": len(rows), **shares(rows), **throw_rates(flights)}  # fmt: skip
+    low, high = summary["sr_interval95"]
+    print(f"SR {successes}/{trials} over all seeds (95% interval {low:.0%}-{high:.0%})")
     if rows:
         print(f"{len(rows)} contacts: along the sphere's flight median {summary['along_median']:.2f} m/s, fleeing "
               f"(> 1 m/s) {summary['fleeing_share']:.0%}, sideways (|along| < 0.5) {summary['sideways_share']:.0%}, "

@@ -120,8 +120,11 @@ def _comparison_plot(summaries: dict[str, dict], path: Path, title: str) -> Path
     names = list(summaries)
     fig, (ax_sr, ax_ct) = plt.subplots(1, 2, figsize=(9, 3.4))
     colours = ["0.6", "0.3", "tab:blue", "tab:orange", "tab:green"][: len(names)]
-    ax_sr.bar(names, [100 * summaries[n]["sr"] for n in names], color=colours)
-    ax_sr.set_ylabel("success rate (%)")
+    sr = [100 * summaries[n]["sr"] for n in names]
+    interval = [[s - 100 * summaries[n]["sr_low"] for s, n in zip(sr, names, strict=True)],
+                [100 * summaries[n]["sr_high"] - s for s, n in zip(sr, names, strict=True)]]  # fmt: skip
+    ax_sr.bar(names, sr, yerr=interval, capsize=3, color=colours)
+    ax_sr.set_ylabel("success rate (%), 95% interval")
     ax_sr.set_ylim(0, 100)
     ax_ct.bar(names, [summaries[n]["ct"] for n in names], color=colours)
     ax_ct.set_ylabel("collision time per trial (s)")

@@ -7,7 +7,11 @@ collision indicator (so CT is the mean over *all* trials, the collision-free one
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+Z95 = 1.959964  # two-sided 95% normal quantile
 
 
 def contact_onsets(hit: np.ndarray) -> np.ndarray:
@@ -50,14 +54,35 @@ def episode_metrics(hit: np.ndarray, dt: np.ndarray, p: np.ndarray, goal: np.nda
     return out
 
 
+def success_interval(successes: int, trials: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval (95% by default) of a success rate measured on ``trials`` independent trials.
+
+    Why it is reported: 80 trials pin an SR near one half down only to about +-11 points, and closed-loop
+    trials are chaotic, so a numerically different run of one policy on the same worlds (bf16 against fp32
+    convolutions) moved a set of 80 by 12 trials (docs/training.md, eighteenth session). Wilson's interval,
+    unlike the normal one, stays inside [0, 1] and does not collapse to a point at 0/n or n/n.
+    """
+    if trials < 1 or not 0 <= successes <= trials:
+        raise ValueError(f"success_interval needs 0 <= successes <= trials and trials >= 1, got {successes}/{trials}")
+    p, n, z2 = successes / trials, trials, z * z
+    centre = (p + z2 / (2 * n)) / (1 + z2 / n)
+    half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / (1 + z2 / n)
+    # at 0/n (n/n) the outer bound is 0 (1) exactly; the closed form leaves a rounding residue there
+    return (0.0 if successes == 0 else centre - half), (1.0 if successes == trials else centre + half)
+
+
 def summarize(episodes: list[dict]) -> dict:
-    """SR, CT (paper definitions) and the means of the other per-trial metrics."""
+    """SR, CT (paper definitions), SR's 95% interval (``sr_low``, ``sr_high``) and the means of the other
+    per-trial metrics."""
     n = len(episodes)
     if n == 0:
         raise ValueError("summarize needs at least one episode")
     successes = sum(not e["collided"] for e in episodes)
+    low, high = success_interval(successes, n)
     out = {
         "sr": successes / n,
+        "sr_low": low,
+        "sr_high": high,
         "successes": successes,
         "trials": n,
         "ct": sum(e["collided"] * e["collision_time"] for e in episodes) / n,
