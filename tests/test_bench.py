@@ -4,8 +4,10 @@ import json
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
-from fly360.bench.metrics import episode_metrics, summarize
+from fly360.bench.metrics import Z95, episode_metrics, success_interval, summarize
 from fly360.bench.protocol import Setting, run
 from fly360.bench.tables import read_paper, task_table
 from fly360.cli import main
@@ -33,6 +35,31 @@ def test_sr_and_ct_follow_the_paper_definitions():
     assert s["ct"] == pytest.approx(
         (0.3 + 0.0 + 0.1) / 3, abs=1e-6
     )  # mean over all trials, collision-free ones count 0
+
+
+@given(st.integers(1, 400).flatmap(lambda n: st.tuples(st.integers(0, n), st.just(n))))
+def test_the_success_interval_bounds_solve_the_wilson_score_equation(k_n):
+    # Each inner bound q is a rate whose score statistic (k/n - q) / sqrt(q (1 - q) / n) is exactly z: the
+    # Wilson interval's definition, checked without its closed form. At 0/n and n/n the outer bound is 0 or 1.
+    k, n = k_n
+    low, high = success_interval(k, n)
+    assert 0.0 <= low <= k / n <= high <= 1.0
+    for q, inner in ((low, k > 0), (high, k < n)):
+        if inner:
+            assert abs(k / n - q) / np.sqrt(q * (1 - q) / n) == pytest.approx(Z95, rel=1e-9)
+        else:
+            assert q in (0.0, 1.0)
+
+
+def test_the_success_interval_at_the_benchmark_sizes_and_bad_counts():
+    assert success_interval(5, 10) == pytest.approx((0.2366, 0.7634), abs=1e-4)  # the textbook 5/10
+    assert success_interval(40, 80) == pytest.approx((0.3930, 0.6070), abs=1e-4)  # one seed set: +-11 points
+    assert success_interval(0, 10)[1] == pytest.approx(0.2775, abs=1e-4)
+    s = summarize([{"collided": c, "collision_time": 0.0, "collisions": 0, "tracking_error": 0.0,
+                    "min_clearance": 0.0, "mean_speed": 0.0, "jerk_rms": 0.0} for c in (False, True)])  # fmt: skip
+    assert (s["sr_low"], s["sr_high"]) == pytest.approx(success_interval(1, 2), abs=1e-6)
+    with pytest.raises(ValueError, match="successes <= trials"):
+        success_interval(11, 10)
 
 
 def test_tracking_clearance_speed_and_jerk_on_a_hand_made_trajectory():
@@ -274,6 +301,21 @@ def test_fast_policy_path_is_recorded_and_flies_like_the_exact_network(tmp_path)
     p_fast = np.load(tmp_path / "fast" / "episodes.npz")["p"]
     p_exact = np.load(tmp_path / "exact" / "episodes.npz")["p"]
     assert np.abs(p_fast - p_exact).max() < 1e-2
+
+
+def test_the_benchmark_flies_the_same_trials_whether_or_not_the_cpu_has_bf16(tmp_path, monkeypatch):
+    # The fast path would pick bf16 convolutions on an AVX512-BF16 CPU, and chaotic trials would then differ by
+    # host; the benchmark pins them to fp32, so what the CPU claims must not change a single position.
+    import fly360.policies.inference as inference
+    from fly360.policies import build, save
+
+    save(build("fly360"), tmp_path / "fly360")
+    setting = Setting(TaskSpec("hover", "park", objects=2), "fly360", str(tmp_path / "fly360"), trials=2)
+    flown = []
+    for has_bf16 in (False, True):
+        monkeypatch.setattr(inference, "bf16_supported", lambda has=has_bf16: has)
+        flown.append(run(setting, duration=1.0).record["p"])
+    assert np.array_equal(*flown)
 
 
 def _load_bench_script(name: str, folder: str = "bench"):

@@ -105,7 +105,7 @@ def make_depth_backend(depth: str, checkpoint: str | Path | None, *, depth_noise
 
 
 def make_controller(method: str, checkpoint: str | Path | None = None, *, depth_noise: float = 0.0,
-                    seed: int = 0, fast: bool = True, depth: str | None = None,
+                    seed: int = 0, fast: bool = True, conv_dtype: str | None = None, depth: str | None = None,
                     depth_checkpoint: str | Path | None = None, depth_height: int | None = None,
                     oracle_noise: str = "gaussian") -> Controller:  # fmt: skip
     """``no-avoid`` / ``oracle`` / ``circling``, or the policy of ``checkpoint`` (any label, e.g. ``fly360-free-yaw``).
@@ -113,6 +113,7 @@ def make_controller(method: str, checkpoint: str | Path | None = None, *, depth_
     ``fast``: run the policy as deployed, through :func:`fly360.policies.inference.optimize_for_inference`
     (bf16 encoder where the CPU has it, int8 visual projection; actions within 1e-2 m/s of fp32, about 2x
     faster), for networks it supports; others, and ``fast=False``, run the fp32 network as trained.
+    ``conv_dtype`` pins the fast path's convolutions (``None``: bf16 where the CPU has it, as deployed).
     ``depth``: run the full RGB perception chain with that depth backend (:class:`PerceptionController`).
     """
     if depth is not None and method in REFERENCES:
@@ -134,7 +135,7 @@ def make_controller(method: str, checkpoint: str | Path | None = None, *, depth_
         from fly360.policies.inference import optimize_for_inference
 
         try:
-            policy = optimize_for_inference(policy)
+            policy = optimize_for_inference(policy, conv_dtype=conv_dtype)
         except Fly360Error:  # a network the fast path does not cover (vit-*) runs as trained
             pass
     controller = PolicyController(policy)

@@ -26,6 +26,10 @@ from fly360.sim import up_vector
 from fly360.tasks import TaskBatch, TaskSpec
 
 FORMAT = "fly360-bench-run"
+# The fast path's convolutions in the benchmark: fp32 on every CPU. Left to the host, they run in bf16 where
+# the CPU has AVX512-BF16, and closed-loop trials are chaotic, so the same seed then gives other trials on
+# such a machine (the shipped fly360 on hover seeds 0-7: 39/80 in fp32, 28/80 in bf16; docs/benchmark.md).
+BENCH_CONV_DTYPE = "float32"
 RECORDED = ("p", "v", "a", "yaw", "goal", "subject", "dt", "hit", "clearance", "obstacles")
 
 
@@ -81,7 +85,8 @@ class Run:
     def line(self) -> str:
         s = self.summary
         return (
-            f"{self.setting.describe()}: SR {s['successes']}/{s['trials']}  CT {s['ct']:.2f} s  "
+            f"{self.setting.describe()}: SR {s['successes']}/{s['trials']} "
+            f"(95% {100 * s['sr_low']:.0f}-{100 * s['sr_high']:.0f}%)  CT {s['ct']:.2f} s  "
             f"track {s['tracking_error']:.2f} m  min clear {s['min_clearance_worst']:.2f} m  "
             f"speed {s['mean_speed']:.2f} m/s  ({self.setting.trials} trials, seed {self.setting.seed}, "
             f"{self.wall_s:.1f} s)"
@@ -107,7 +112,8 @@ def run(setting: Setting, controller: Controller | None = None, *, duration: flo
     require_number(setting.trials, "trials", positive=True, integer=True)
     if controller is None:
         controller = make_controller(setting.method, setting.checkpoint, depth_noise=setting.depth_noise,
-                                     seed=setting.seed, fast=setting.fast_policy, depth=setting.depth,
+                                     seed=setting.seed, fast=setting.fast_policy,
+                                     conv_dtype=BENCH_CONV_DTYPE, depth=setting.depth,
                                      depth_checkpoint=setting.depth_checkpoint, depth_height=setting.depth_height,
                                      oracle_noise=setting.oracle_noise)  # fmt: skip
     start = time.perf_counter()
@@ -149,6 +155,7 @@ def save(result: Run, out: str | Path) -> Path:
             "trials": s.trials,
             "depth_noise": s.depth_noise,
             "fast_policy": s.fast_policy,
+            "fast_policy_conv_dtype": BENCH_CONV_DTYPE if s.fast_policy else None,
             "depth": s.depth,
             "depth_checkpoint": s.depth_checkpoint,
             "depth_height": s.depth_height,
