@@ -200,3 +200,31 @@ def test_untrained_encoder_passes_a_near_obstacle_through() -> None:
     with torch.no_grad():
         vis = policy.vis_proj(policy.encoder(policy.pool(encode_depth(torch.cat([depth, near])))))
     assert (vis[1] - vis[0]).norm() > 0.05 * vis[0].norm()
+
+
+def test_motion_channel_is_the_change_over_lag_steps_and_starts_at_zero():
+    """``motion_lag=L``: the encoder sees ``[x_t, x_t - x_{t-L}]`` of the pooled input, with 0 change until L
+    frames are held; a reset starts that count again for its entry only."""
+    torch.manual_seed(0)
+    lag = 2
+    model = build("fly360", height=32, width=64, pool=2, hidden=32, motion_lag=lag).eval()
+    assert model.state_names == ("h", "past", "frames")
+    seen = []
+    model.encoder.register_forward_pre_hook(lambda _m, args: seen.append(args[0].clone()))
+    frames = [torch.randn(2, 1, 32, 64) for _ in range(6)]
+    pooled = [torch.nn.functional.max_pool2d(f, 2) for f in frames]
+    state = None
+    with torch.no_grad():
+        for t, f in enumerate(frames):
+            if t == 4:
+                state = model.reset(state, torch.tensor([True, False]))
+            _, state = model(f, torch.zeros(2, OBS_DIM), state)
+    for t, x in enumerate(seen):
+        assert x.shape == (2, 2, 16, 32) and torch.equal(x[:, :1], pooled[t])
+        for b in range(2):
+            since_reset = t - 4 if (b == 0 and t >= 4) else t
+            want = pooled[t][b] - pooled[t - lag][b] if since_reset >= lag else torch.zeros_like(pooled[t][b])
+            torch.testing.assert_close(x[b, 1:], want)
+    assert seen[5][0, 1].abs().max() == 0 and seen[5][1, 1].abs().max() > 0
+    with pytest.raises(Fly360Error, match="motion_lag"):
+        build("fly360", motion_lag=-1)

@@ -52,6 +52,7 @@ def park_policy():
     ("name", "overrides", "batch"),
     [
         ("fly360", {"height": 32, "width": 64, "pool": 2, "hidden": 64}, 3),
+        ("fly360", {"height": 32, "width": 64, "pool": 2, "hidden": 64, "motion_lag": 2}, 3),
         ("fly360", {"padding": "none", "hidden": 32}, 2),
         ("fly360-planar", {"height": 32, "width": 64}, 1),
         ("zhang2025-cnn", {}, 2),

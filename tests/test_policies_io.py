@@ -150,10 +150,14 @@ def _onnx_parity(model, path, steps=5, batch=2):
     return worst
 
 
-@pytest.mark.parametrize("name", ["fly360", "vit-lstm", "zhang2025-cnn", "vit-fc"])
-def test_onnx_matches_torch_over_a_recurrent_sequence(tmp_path, name):
+@pytest.mark.parametrize(
+    ("name", "overrides"),
+    [("fly360", {}), ("fly360", {"pool": 4, "hidden": 64, "motion_lag": 2}), ("vit-lstm", {}),
+     ("zhang2025-cnn", {}), ("vit-fc", {})],
+)  # fmt: skip
+def test_onnx_matches_torch_over_a_recurrent_sequence(tmp_path, name, overrides):
     torch.manual_seed(0)
-    model = build(name).eval()
+    model = build(name, **overrides).eval()
     head = model.head if hasattr(model, "head") else model.out
     with torch.no_grad():  # undo the 0.01 init scale so the action is not tiny next to the tolerance
         head.weight.mul_(100)

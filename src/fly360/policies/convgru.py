@@ -4,6 +4,11 @@ One class serves the paper's three conv tables (Fly360, forward-view, multi-view
 layer list, the hidden size, the padding and the input spec. Structure (the lineage's):
 ``z = act(W_v flatten(enc(depth)) + W_o obs); h = GRUCell(z, h); out = head(act(h))``, LeakyReLU(0.05),
 head weights scaled by 0.01 at init so a fresh policy commands ~0.
+
+``motion_lag = L > 0`` (not in the paper, off by default) gives the encoder a second channel per view: the
+change of the (pooled) encoded depth over the last L steps, so that an obstacle coming nearer stands out
+from static clutter at the first layer instead of only through the GRU. The last L frames are then part of
+the recurrent state.
 """
 
 from __future__ import annotations
@@ -50,23 +55,43 @@ def _conv(in_ch: int, out_ch: int, k: int, s: int, padding: Padding) -> list[nn.
     return [nn.Conv2d(in_ch, out_ch, k, s, padding=p if padding == "zeros" else 0)]
 
 
+def motion_input(x: Tensor, history: State, lag: int) -> tuple[Tensor, State]:
+    """Encoder input ``[x, x - x_{t-lag}]`` from the encoded depth ``x`` ``(B, C, H, W)`` and the frame history
+    ``(past (B, lag, C, H, W), frames (B, 1))``; returns it and the updated history. ``lag = 0``: ``x`` itself.
+
+    ``frames`` counts the frames held since the episode began (a reset zeroes it): until ``lag`` are held the
+    change reads 0, so a fresh episode sees no motion that is not there.
+    """
+    if lag == 0:
+        return x, ()
+    past, frames = history
+    full = (frames >= lag).view(-1, 1, 1, 1)
+    lagged = torch.where(full, past[:, 0], x)
+    past = torch.cat([past[:, 1:], x[:, None]], 1)
+    return torch.cat([x, x - lagged], 1), (past, (frames + 1).clamp_max(lag))
+
+
 class ConvGRUPolicy(Policy):
     state_names = ("h",)
 
     def __init__(
-        self, spec: InputSpec, layers: list[LayerDef], hidden: int, padding: Padding = "sphere", pool: int = 1
-    ) -> None:
+        self, spec: InputSpec, layers: list[LayerDef], hidden: int, padding: Padding = "sphere", pool: int = 1,
+        motion_lag: int = 0,
+    ) -> None:  # fmt: skip
         super().__init__()
         if padding not in PADDINGS:
             raise Fly360Error(f"padding must be one of {', '.join(PADDINGS)}, got {padding!r}")
-        if hidden < 1 or pool < 1:
-            raise Fly360Error(f"hidden and pool must be >= 1, got {hidden}, {pool}")
-        self.spec, self.hidden = spec, hidden
+        if hidden < 1 or pool < 1 or motion_lag < 0:
+            raise Fly360Error(f"hidden and pool must be >= 1 and motion_lag >= 0, got {hidden}, {pool}, {motion_lag}")
+        self.spec, self.hidden, self.motion_lag = spec, hidden, motion_lag
+        if motion_lag:
+            self.state_names = ("h", "past", "frames")
         # max of the encoded 3/d = nearest obstacle per block; kept outside ``encoder`` so weight names do not
         # depend on the pooling
         self.pool = nn.MaxPool2d(pool) if pool > 1 else nn.Identity()
         mods: list[nn.Module] = []
-        ch, h, w = spec.channels, spec.height // pool, spec.width // pool
+        ch, h, w = spec.channels * (2 if motion_lag else 1), spec.height // pool, spec.width // pool
+        self.input_shape = (ch, h, w)  # what the encoder takes
         for kind, out_ch, k, s in layers:
             if kind == "sphere":
                 mods.append(SphereConv2d(ch, out_ch, k, s, height=h, width=w))
@@ -97,12 +122,16 @@ class ConvGRUPolicy(Policy):
                     nn.init.zeros_(m.bias)
 
     def state_shapes(self) -> tuple[tuple[int, ...], ...]:
-        return ((self.hidden,),)
+        if not self.motion_lag:
+            return ((self.hidden,),)
+        _, h, w = self.input_shape
+        return ((self.hidden,), (self.motion_lag, self.spec.channels, h, w), (1,))
 
     def step(self, depth: Tensor, obs: Tensor, state: State) -> tuple[Tensor, State]:
-        z = F.leaky_relu(self.vis_proj(self.encoder(self.pool(depth))) + self.obs_proj(obs), NEG_SLOPE)
+        x, history = motion_input(self.pool(depth), state[1:], self.motion_lag)
+        z = F.leaky_relu(self.vis_proj(self.encoder(x)) + self.obs_proj(obs), NEG_SLOPE)
         h = self.gru(z, state[0])
-        return self.head(F.leaky_relu(h, NEG_SLOPE)), (h,)
+        return self.head(F.leaky_relu(h, NEG_SLOPE)), (h, *history)
 
 
 def _out(n: int, k: int, s: int, padding: Padding) -> int:

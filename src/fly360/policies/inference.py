@@ -34,7 +34,7 @@ from torch import Tensor, nn
 
 from fly360.errors import Fly360Error
 from fly360.policies.base import Policy, State
-from fly360.policies.convgru import NEG_SLOPE, ConvGRUPolicy, SphericalPad
+from fly360.policies.convgru import NEG_SLOPE, ConvGRUPolicy, SphericalPad, motion_input
 from fly360.policies.sphereconv import SphereConv2d, _csr_matrix
 
 ConvDtype = Literal["float32", "bfloat16"]
@@ -198,7 +198,8 @@ class InferencePolicy(Policy):
         self.source_parameters = source.num_parameters()
         dtype = getattr(torch, conv_dtype)
         self.pool = source.pool.kernel_size if isinstance(source.pool, nn.MaxPool2d) else 1
-        ch, h, w = source.spec.channels, source.spec.height // self.pool, source.spec.width // self.pool
+        self.motion_lag, self.source_state_shapes = source.motion_lag, source.state_shapes()
+        ch, h, w = source.input_shape
         stages: list[nn.Module] = []
         mods = list(source.encoder)
         for i, mod in enumerate(mods):
@@ -228,25 +229,27 @@ class InferencePolicy(Policy):
         self.head = _frozen_copy(source.head)
 
     def state_shapes(self) -> tuple[tuple[int, ...], ...]:
-        return ((self.hidden,),)
+        return self.source_state_shapes
 
     def num_parameters(self) -> int:
         """Parameter count of the source network (most weights here are packed buffers)."""
         return self.source_parameters
 
-    def encode(self, depth: Tensor) -> Tensor:
-        """Encoder feature map, NHWC ``(B, H, W, C)`` in the conv dtype (for tests and profiling)."""
+    def encode(self, depth: Tensor, history: State = ()) -> tuple[Tensor, State]:
+        """Encoder feature map, NHWC ``(B, H, W, C)`` in the conv dtype, and the updated frame history
+        (``history``: the state after ``h``; for tests and profiling)."""
         x = depth.float()
         if self.pool > 1:
             x = F.max_pool2d(x, self.pool)
-        return self.stages(x.permute(0, 2, 3, 1).contiguous())
+        x, history = motion_input(x, tuple(t.float() for t in history), self.motion_lag)
+        return self.stages(x.permute(0, 2, 3, 1).contiguous()), history
 
     def step(self, depth: Tensor, obs: Tensor, state: State) -> tuple[Tensor, State]:
         with torch.no_grad():
-            feat = self.encode(depth).reshape(depth.shape[0], -1)
-            z = F.leaky_relu(self.vis_proj(feat) + self.obs_proj(obs.float()), NEG_SLOPE)
+            feat, history = self.encode(depth, state[1:])
+            z = F.leaky_relu(self.vis_proj(feat.reshape(depth.shape[0], -1)) + self.obs_proj(obs.float()), NEG_SLOPE)
             h = self.gru(z, state[0].float())
-            return self.head(F.leaky_relu(h, NEG_SLOPE)), (h,)
+            return self.head(F.leaky_relu(h, NEG_SLOPE)), (h, *history)
 
 
 def optimize_for_inference(
@@ -338,8 +341,11 @@ def rescale_to_unit_activations(policy: ConvGRUPolicy, depth: Tensor, obs: Tenso
     Default init shrinks activations at every layer (and the head is scaled by 0.01), which would make any
     rounding error look negligible; trained networks have activations of order one.
     """
-    x = depth.flatten(0, 1)
-    x = policy.pool(x)
+    history, steps = policy.initial_state(depth.shape[1])[1:], []
+    for frame in policy.pool(depth.flatten(0, 1)).unflatten(0, depth.shape[:2]):
+        x, history = motion_input(frame, history, policy.motion_lag)
+        steps.append(x)
+    x = torch.cat(steps)
     for mod in policy.encoder:
         x = mod(x)
         if isinstance(mod, SphereConv2d | nn.Conv2d):

@@ -42,13 +42,18 @@ MULTIVIEW_LAYERS: list[LayerDef] = [
 ]
 
 
-def fly360(height: int = 64, width: int = 128, padding: Padding = "sphere", hidden: int = 256, pool: int = 1) -> Policy:
+def fly360(
+    height: int = 64, width: int = 128, padding: Padding = "sphere", hidden: int = 256, pool: int = 1,
+    motion_lag: int = 0,
+) -> Policy:  # fmt: skip
     """Paper's Fly360 table: 2 SphereConv + 4 conv, projections to 256, GRUCell 256, Linear 6.
 
     ``pool > 1`` max-pools the encoded ERP (nearest obstacle per block) before the encoder: the CPU training
-    preset renders 32x64 and runs the network at 16x32, so small obstacles are not lost between pixel centres.
+    preset renders 64x128 and runs the network at 16x32, so small obstacles are not lost between pixel centres.
+    ``motion_lag > 0`` adds the depth's change over that many steps as a second input channel (not in the
+    paper; :mod:`fly360.policies.convgru`).
     """
-    return ConvGRUPolicy(InputSpec("erp", height, width, 1), FLY360_LAYERS, hidden, padding, pool)
+    return ConvGRUPolicy(InputSpec("erp", height, width, 1), FLY360_LAYERS, hidden, padding, pool, motion_lag)
 
 
 def fly360_planar(
