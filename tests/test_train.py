@@ -490,6 +490,22 @@ def test_resume_reproduces_the_uninterrupted_run(tmp_path: Path) -> None:
     assert [r["total"] for r in _rows(tmp_path / "a")] == [r["total"] for r in _rows(tmp_path / "b")]
 
 
+def test_init_from_starts_from_a_shipped_policy_and_refuses_another_network(tmp_path: Path) -> None:
+    first = Trainer(tiny(iterations=2, val_every=0, seed=1), tmp_path / "first")
+    first.run(progress=False)
+    ship_run(tmp_path / "first", tmp_path / "weights")
+    tuned = Trainer(tiny(iterations=2, val_every=0, seed=2, init_from=str(tmp_path / "weights")), tmp_path / "tuned")
+    fresh = Trainer(tiny(iterations=2, val_every=0, seed=2), tmp_path / "fresh")
+    for name, p in first.policy.state_dict().items():
+        assert torch.equal(tuned.policy.state_dict()[name], p), name
+    assert any(not torch.equal(a, b) for a, b in zip(fresh.policy.parameters(), first.policy.parameters(), strict=True))
+    other = tiny(init_from=str(tmp_path / "weights"), policy_overrides={"height": 16, "width": 32, "hidden": 16})
+    with pytest.raises(Fly360Error, match="init_from .*policy_overrides"):
+        Trainer(other, tmp_path / "other")
+    with pytest.raises(Fly360Error, match="not a directory"):
+        Trainer(tiny(init_from=str(tmp_path / "nowhere")), tmp_path / "nowhere-run")
+
+
 def test_weight_average_is_the_moving_average_resumes_exactly_and_is_what_ships(tmp_path: Path) -> None:
     decay = 0.6
     cfg = tiny(iterations=4, val_every=0, ema_decay=decay)

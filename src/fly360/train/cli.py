@@ -12,7 +12,8 @@ from fly360.errors import Fly360Error
 from fly360.train.config import DEVICES, PRESETS, YAW_STRATEGIES, TrainConfig, field_names, preset
 from fly360.train.ship import WEIGHTS
 
-EXPLICIT = ("method", "yaw", "seed", "device", "iterations")  # flags that map straight onto TrainConfig fields
+# flags that map straight onto TrainConfig fields
+EXPLICIT = ("method", "yaw", "seed", "device", "iterations", "init_from")
 
 
 def parse_set(items: list[str]) -> dict[str, Any]:
@@ -111,6 +112,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     p.add_argument("--device", choices=DEVICES, default=None)
     p.add_argument("--iterations", type=int, default=None, help="total gradient steps (sets the schedule)")
+    p.add_argument("--init-from", dest="init_from", default=None, metavar="CHECKPOINT",
+                   help="start from this policy checkpoint's weights (fine-tuning; same network)")  # fmt: skip
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="any TrainConfig field, e.g. batch_size=8")
     p.add_argument("--stop-at", type=int, default=None, help="stop (with a checkpoint) after this iteration")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -32,6 +32,9 @@ class TrainConfig:
     method: str = "fly360"
     policy_overrides: dict[str, Any] = field(default_factory=dict)  # fly360.policies.build keyword arguments
     rig: str | None = None  # if given, must equal the rig the method declares (a guard for scripted sweeps)
+    # a policy checkpoint directory (e.g. weights/fly360) whose weights start the run instead of a fresh
+    # initialisation: fine-tuning; it must hold the network this run builds (same method and options)
+    init_from: str | None = None
     yaw: str = "fixed-random"  # "fixed-random": psi ~ U[-pi, pi) held; "free": heading turns toward the goal
     seed: int = 0
     preset: str = "custom"
@@ -160,6 +163,8 @@ def _validate(c: TrainConfig) -> None:
         raise Fly360Error(f"unknown yaw strategy {c.yaw!r}: use --yaw with one of {', '.join(YAW_STRATEGIES)}")
     if c.device not in DEVICES:
         raise Fly360Error(f"unknown device {c.device!r}: use --device with one of {', '.join(DEVICES)}")
+    if c.init_from is not None and (not isinstance(c.init_from, str) or not c.init_from):
+        raise Fly360Error(f"training option init_from must be a checkpoint directory, got {c.init_from!r}")
     for name in ("iterations", "batch_size", "rollout_steps", "val_batch", "val_steps"):
         require_number(getattr(c, name), f"training option {name}", positive=True, integer=True)
     for name in ("tbptt_window", "val_every", "threads", "val_launch_count", "seed"):
