@@ -90,12 +90,30 @@ def has_checkpoint(run_dir: Path) -> bool:
     return (run_dir / CHECKPOINT_DIR / STATE_JSON).is_file()
 
 
+def load_same_network(policy: Policy, path: Path | str, what: str, fix: str) -> None:
+    """Load the weights of the policy checkpoint at ``path`` into ``policy`` in place, refusing a checkpoint of
+    another network (method or options); ``what`` names the checkpoint and ``fix`` says what to change."""
+    from fly360.policies import load, read_config
+
+    saved = read_config(path)
+    if saved["method"] != policy.name or _as_json(saved["overrides"]) != _as_json(policy.overrides):
+        raise Fly360Error(
+            f"{what} holds {saved['method']!r} with {saved['overrides']}, this run builds "
+            f"{policy.name!r} with {policy.overrides}: {fix}"
+        )
+    policy.load_state_dict(load(path).state_dict())
+
+
+def _as_json(options: dict[str, Any]) -> Any:
+    return json.loads(json.dumps(options))  # tuples and lists alike, as a checkpoint's config.json holds them
+
+
 def load_checkpoint(
     run_dir: Path, policy: Policy, optimizer: torch.optim.Optimizer, ema: AveragedModel | None = None
 ) -> dict[str, Any]:
     """Restore ``policy``, ``optimizer`` (and ``ema``) in place from ``run_dir``'s checkpoint; returns its
     ``info``."""
-    from fly360.policies import load, read_config
+    from fly360.policies import load
 
     ck = run_dir / CHECKPOINT_DIR
     if not has_checkpoint(run_dir):
@@ -104,13 +122,8 @@ def load_checkpoint(
         meta = json.loads((ck / STATE_JSON).read_text())
     except json.JSONDecodeError as exc:
         raise Fly360Error(f"{ck / STATE_JSON}: invalid JSON ({exc})") from None
-    saved = read_config(ck / POLICY)
-    if saved["method"] != policy.name or saved["overrides"] != policy.overrides:
-        raise Fly360Error(
-            f"{ck}: the checkpoint holds {saved['method']!r} with {saved['overrides']}, this run builds "
-            f"{policy.name!r} with {policy.overrides}: use the run's own --method/--preset or a new --out"
-        )
-    policy.load_state_dict(load(ck / POLICY).state_dict())
+    fix = "use the run's own --method/--preset or a new --out"
+    load_same_network(policy, ck / POLICY, f"{ck}: the checkpoint", fix)
     if ema is not None:
         if not (ck / POLICY_EMA).is_dir() or "ema_updates" not in meta:
             raise Fly360Error(f"{ck}: no {POLICY_EMA}/ (the run kept no weight average): resume without ema_decay")

@@ -26,9 +26,14 @@ from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from fly360.control import PolicyController, RenderSettings
 from fly360.errors import Fly360Error
 from fly360.policies import Policy, build
-from fly360.policies.checkpoint import load as load_policy
 from fly360.sim import SimConfig
-from fly360.train.checkpoint import check_resumable, has_checkpoint, load_checkpoint, save_checkpoint
+from fly360.train.checkpoint import (
+    check_resumable,
+    has_checkpoint,
+    load_checkpoint,
+    load_same_network,
+    save_checkpoint,
+)
 from fly360.train.config import TrainConfig
 from fly360.train.episodes import GOAL, HOVER, FixedThrows, sample_episodes, to_device
 from fly360.train.rollout import RolloutResult, run_rollout
@@ -60,22 +65,6 @@ def build_policy(cfg: TrainConfig) -> Policy:
             f"or pick a method that uses {cfg.rig!r}"
         )
     return policy
-
-
-def load_initial_weights(policy: Policy, path: str | Path) -> None:
-    """Start ``policy`` from the weights of the policy checkpoint at ``path`` (``init_from``: fine-tuning)."""
-    source = load_policy(path)
-    if source.name != policy.name or _plain(source.overrides) != _plain(policy.overrides):
-        raise Fly360Error(
-            f"init_from {path}: it holds {source.name!r} with options {_plain(source.overrides)}, but this run "
-            f"trains {policy.name!r} with {_plain(policy.overrides)}: pick a checkpoint of the same network or "
-            f"change --method / policy_overrides to match it"
-        )
-    policy.load_state_dict(source.state_dict())
-
-
-def _plain(options: dict[str, Any]) -> dict[str, Any]:
-    return json.loads(json.dumps(options))  # tuples and lists alike, as a checkpoint's JSON holds them
 
 
 def set_threads(n: int) -> None:
@@ -110,7 +99,8 @@ class Trainer:
         torch.manual_seed(_seed(cfg.seed, 0, 2**20))  # network init: identical on every rank
         self.policy = build_policy(cfg)
         if cfg.init_from is not None and not resume:  # a resumed run loads its own checkpoint below
-            load_initial_weights(self.policy, cfg.init_from)
+            fix = "pick a checkpoint of the same network or change --method / policy_overrides to match it"
+            load_same_network(self.policy, cfg.init_from, f"init_from {cfg.init_from}", fix)
         self.policy = self.policy.to(self.device)
         self.policy.train()
         self.optimizer = torch.optim.AdamW(self.policy.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
