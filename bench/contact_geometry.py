@@ -12,9 +12,10 @@ were within 2.5 m during the last second, and the distance from the hover point.
 2.5 m/s catches a drone that flees at up to 2 m/s; a sideways step of half a metre clears it.
 
 Then, throw by throw (every flight that ended within the trial): the share of throws that hit, by the drone's
-speed when the sphere was thrown and by the elevation it came from. The benchmark aims each throw where the
-drone would be if it kept its velocity, so a drone at rest gets throws dead on it and a moving one gets
-intercept courses that miss if it turns.
+speed when the sphere was thrown, by the elevation it came from and by the time into the trial (a recurrent
+state that drifts over the benchmark's two minutes, far beyond the training rollouts, would show as a rate
+rising with time). The benchmark aims each throw where the drone would be if it kept its velocity, so a
+drone at rest gets throws dead on it and a moving one gets intercept courses that miss if it turns.
 Ends with one JSON line (per-seed SR, contacts, the median and shares of "along", and the per-throw rates).
 """
 
@@ -34,6 +35,7 @@ from fly360.tasks.episode import RATE  # Hz, the benchmark's control rate
 NEAR = 2.5  # m: "another sphere near" within this distance
 SPEED_BINS = (0.0, 0.25, 0.5, 1.0, 1.5, np.inf)  # m/s, drone speed at the throw
 ELEVATION_BINS = (-90.0, 5.0, 15.0, 25.0, 90.0)  # degrees above the drone the sphere comes from
+TIME_BINS = (0.0, 30.0, 60.0, 90.0, np.inf)  # s into the trial when the sphere was thrown
 
 
 def contacts(result: Run) -> list[dict[str, float]]:
@@ -98,7 +100,7 @@ def throw_rates(rows: list[dict[str, float]]) -> dict[str, object]:
 
     return {"throws": len(rows), "throw_hit_rate": round(float(hit.mean()), 4),
             "by_speed_at_throw": by("speed_at_throw", SPEED_BINS),
-            "by_elevation": by("elevation", ELEVATION_BINS)}  # fmt: skip
+            "by_elevation": by("elevation", ELEVATION_BINS), "by_time": by("t", TIME_BINS)}  # fmt: skip
 
 
 def shares(rows: list[dict[str, float]]) -> dict[str, float]:
@@ -151,7 +153,8 @@ def main() -> None:
     if flights:
         print(f"{summary['throws']} complete throws, {summary['throw_hit_rate']:.2%} of them hit")
         for title, key in (("the drone's speed at the throw (m/s)", "by_speed_at_throw"),
-                           ("the elevation they came from (degrees)", "by_elevation")):  # fmt: skip
+                           ("the elevation they came from (degrees)", "by_elevation"),
+                           ("the time into the trial they were thrown (s)", "by_time")):  # fmt: skip
             print(f"  by {title}: " + ", ".join(f"{k}: {n} throws, {r:.2%}" for k, (n, r) in summary[key].items()))
     print(json.dumps(summary))
 

@@ -104,6 +104,13 @@ def test_bad_config_is_refused_with_a_hint() -> None:
         tiny(launch_elevation=(10.0, 95.0))
     with pytest.raises(Fly360Error, match="ema_decay"):
         tiny(ema_decay=1.0)
+    with pytest.raises(Fly360Error, match="grad_decay"):
+        tiny(grad_decay=0.0)
+
+
+def test_the_gradient_decay_reaches_the_trainers_simulator(tmp_path: Path) -> None:
+    assert preset("quick").grad_decay == preset("paper").grad_decay == SimConfig().grad_decay  # the paper's 0.4
+    assert Trainer(tiny(grad_decay=0.7), tmp_path / "run").sim.grad_decay == 0.7
 
 
 def test_loss_weights_are_set_one_by_one_over_the_preset() -> None:

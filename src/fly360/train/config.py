@@ -61,6 +61,9 @@ class TrainConfig:
     max_range: float = 30.0
     depth_noise: float = 0.02  # N(0, .) on the encoded depth
     randomize_dynamics: bool = True  # dt jitter, drag, wind, thrust rate/error, OU disturbance (design 4)
+    # the gradient through the drone's position and velocity is scaled by grad_decay ** dt per step (design 4;
+    # the paper's simulator): the horizon over which a loss credits earlier commands (0.4: halved after 0.76 s)
+    grad_decay: float = 0.4
     # --- episodes ---
     world_density: Range = (0.5, 1.0)  # generate("train", seed, density)
     episode_mix: tuple[float, float, float] = (0.5, 0.25, 0.25)  # hover, goal flight, moving goal
@@ -173,6 +176,8 @@ def _validate(c: TrainConfig) -> None:
         require_number(getattr(c, name), f"training option {name}", positive=True)
     if not (isinstance(c.ema_decay, int | float) and 0.0 <= c.ema_decay < 1.0):
         raise Fly360Error(f"training option ema_decay must be in [0, 1) (0: off), got {c.ema_decay!r}")
+    if not (isinstance(c.grad_decay, int | float) and 0.0 < c.grad_decay <= 1.0):
+        raise Fly360Error(f"training option grad_decay must be in (0, 1] (1: no decay), got {c.grad_decay!r}")
     if c.val_launch_distance is not None:  # null: drawn from launch_distance
         require_number(c.val_launch_distance, "training option val_launch_distance", positive=True)
     for name in ("val_goal_share", "launch_straight_share"):

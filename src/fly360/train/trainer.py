@@ -107,7 +107,7 @@ class Trainer:
         self.ema = None  # the moving average of the weights (every rank keeps the same one)
         if cfg.ema_decay > 0:
             self.ema = AveragedModel(self.policy, multi_avg_fn=get_ema_multi_avg_fn(cfg.ema_decay))
-        self.sim = SimConfig(yaw_mode=cfg.yaw_mode, randomize=cfg.randomize_dynamics)
+        self.sim = SimConfig(yaw_mode=cfg.yaw_mode, randomize=cfg.randomize_dynamics, grad_decay=cfg.grad_decay)
         self.controller = PolicyController(
             self.policy,
             RenderSettings(max_range=cfg.max_range, depth_noise=cfg.depth_noise, backend=cfg.render_backend),
