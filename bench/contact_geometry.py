@@ -1,6 +1,7 @@
 """How does a policy get hit in the benchmark? The drone's motion relative to the sphere at each contact.
 
     python bench/contact_geometry.py weights/fly360 --seeds 0,1,2,3
+    python bench/contact_geometry.py weights/fly360 --seeds 100,110,120,130,140,150,160,170 --jobs 2
     python bench/contact_geometry.py runs/X/checkpoint/policy --task hover --env park --objects 3 --speed 2.5
 
 Runs the benchmark setting (``fly360.bench.protocol.run``, the same trials as ``fly360 bench``) for each seed
@@ -16,6 +17,7 @@ speed when the sphere was thrown, by the elevation it came from and by the time 
 state that drifts over the benchmark's two minutes, far beyond the training rollouts, would show as a rate
 rising with time). The benchmark aims each throw where the drone would be if it kept its velocity, so a
 drone at rest gets throws dead on it and a moving one gets intercept courses that miss if it turns.
+``--jobs N`` runs the seeds in N processes and pools them into the same figures as one process.
 Ends with one JSON line (per-seed SR, contacts, the median and shares of "along", and the per-throw rates).
 """
 
@@ -23,6 +25,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
@@ -118,6 +122,14 @@ def shares(rows: list[dict[str, float]]) -> dict[str, float]:
     }  # fmt: skip
 
 
+def score_seed(setting: Setting) -> tuple[dict[str, int], list, list, str]:
+    """One seed's trials: its per-seed figures, contact rows, throw rows and benchmark line."""
+    result = run(setting)
+    found = contacts(result)
+    per_seed = {"seed": setting.seed, "successes": result.summary["successes"], "contacts": len(found)}
+    return per_seed, found, throws(result.record), result.line()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("checkpoint")
@@ -128,18 +140,26 @@ def main() -> None:
     ap.add_argument("--objects", type=int, default=3)
     ap.add_argument("--speed", type=float, default=2.5)
     ap.add_argument("--trials", type=int, default=10)
+    ap.add_argument("--jobs", type=int, default=1, help="seeds run in this many processes at once (one per core)")
     args = ap.parse_args()
+    if args.jobs < 1:
+        ap.error(f"--jobs must be at least 1, got {args.jobs}")
     spec = TaskSpec(args.task, args.env, objects=args.objects, speed=args.speed)
+    settings = [Setting(spec, method=args.method, checkpoint=args.checkpoint, trials=args.trials, seed=int(s))
+                for s in args.seeds.split(",")]  # fmt: skip
+    pool = None
+    if args.jobs > 1:  # spawn: a forked child would inherit torch's and numba's thread pools mid-state
+        pool = ProcessPoolExecutor(min(args.jobs, len(settings)), mp_context=multiprocessing.get_context("spawn"))
     per_seed, rows, flights = [], [], []
-    for seed in (int(s) for s in args.seeds.split(",")):
-        result = run(Setting(spec, method=args.method, checkpoint=args.checkpoint, trials=args.trials, seed=seed))
-        found = contacts(result)
+    for seed_figures, found, flown, line in (pool.map if pool else map)(score_seed, settings):
+        per_seed.append(seed_figures)
         rows += found
-        flights += throws(result.record)
-        per_seed.append({"seed": seed, "successes": result.summary["successes"], "contacts": len(found)})
-        print(result.line(), flush=True)
+        flights += flown
+        print(line, flush=True)
+    if pool is not None:
+        pool.shutdown()
     successes, trials = sum(s["successes"] for s in per_seed), args.trials * len(per_seed)
-    summary = {"checkpoint": args.checkpoint, "setting": result.setting.label(), "per_seed": per_seed,
+    summary = {"checkpoint": args.checkpoint, "setting": settings[0].label(), "per_seed": per_seed,
                "successes": successes, "trials": trials,
                "sr_interval95": [round(x, 3) for x in success_interval(successes, trials)],
                "contacts": len(rows), **shares(rows), **throw_rates(flights)}  # fmt: skip
