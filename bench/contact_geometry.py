@@ -24,6 +24,7 @@ Ends with one JSON line (per-seed SR, contacts, the median and shares of "along"
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
@@ -147,17 +148,17 @@ def main() -> None:
     spec = TaskSpec(args.task, args.env, objects=args.objects, speed=args.speed)
     settings = [Setting(spec, method=args.method, checkpoint=args.checkpoint, trials=args.trials, seed=int(s))
                 for s in args.seeds.split(",")]  # fmt: skip
-    pool = None
-    if args.jobs > 1:  # spawn: a forked child would inherit torch's and numba's thread pools mid-state
-        pool = ProcessPoolExecutor(min(args.jobs, len(settings)), mp_context=multiprocessing.get_context("spawn"))
     per_seed, rows, flights = [], [], []
-    for seed_figures, found, flown, line in (pool.map if pool else map)(score_seed, settings):
-        per_seed.append(seed_figures)
-        rows += found
-        flights += flown
-        print(line, flush=True)
-    if pool is not None:
-        pool.shutdown()
+    with contextlib.ExitStack() as stack:
+        mapper = map
+        if args.jobs > 1:  # spawn: a forked child would inherit torch's and numba's thread pools mid-state
+            spawn = multiprocessing.get_context("spawn")
+            mapper = stack.enter_context(ProcessPoolExecutor(min(args.jobs, len(settings)), mp_context=spawn)).map
+        for seed_figures, found, flown, line in mapper(score_seed, settings):
+            per_seed.append(seed_figures)
+            rows += found
+            flights += flown
+            print(line, flush=True)
     successes, trials = sum(s["successes"] for s in per_seed), args.trials * len(per_seed)
     summary = {"checkpoint": args.checkpoint, "setting": settings[0].label(), "per_seed": per_seed,
                "successes": successes, "trials": trials,
