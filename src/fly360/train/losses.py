@@ -19,6 +19,8 @@ from fly360.errors import require_number
 class LossWeights:
     """Coefficients of ``../shared/spec/paper-tables/training.csv`` (and one extra term, ``path``, off by default)."""
 
+    # 0.5 on the quick preset: more hover trials collision-free, but a followed target trailed by ~10 m
+    # (docs/training.md, twenty-second session)
     tracking: float = 1.0
     avoid: float = 1.5
     collide: float = 2.0
