@@ -104,3 +104,20 @@ def test_pull_term_is_the_missing_half_of_the_full_tracking_gradient() -> None:
     alone = {k: v.clone().requires_grad_(k in ("velocity", "target_velocity")) for k, v in r.items()}
     rollout_loss(**alone)["total"].backward()
     assert alone["target_velocity"].grad is None or torch.all(alone["target_velocity"].grad == 0)
+
+
+def test_hover_tracking_scales_the_tracking_term_of_hover_episodes_only() -> None:
+    r = _rollout(b=3)
+    hover = torch.tensor([True, False, True])
+    with pytest.raises(ValueError, match="hover"):
+        rollout_loss(**r, weights=LossWeights(hover_tracking=0.5))
+    assert torch.equal(rollout_loss(**r, hover=hover)["tracking"], rollout_loss(**r)["tracking"])  # 1: the paper
+    diff = (causal_moving_average(r["velocity"], 30) - r["target_velocity"]).abs()
+    per_step = torch.where(diff < 1, 0.5 * diff**2, diff - 0.5).sum(-1)  # (T, B)
+    expected = (0.5 * per_step[:, 0] + per_step[:, 1] + 0.5 * per_step[:, 2]).mean() / 3
+    terms = rollout_loss(**r, weights=LossWeights(hover_tracking=0.5, pull=1.0), hover=hover)
+    assert math.isclose(terms["tracking"].item(), float(expected), rel_tol=1e-12)
+    assert math.isclose(terms["pull"].item(), float(expected), rel_tol=1e-12)  # the pull term scaled alike
+    others = rollout_loss(**r)
+    for k in ("avoid", "collide", "jerk", "velocity_prediction"):
+        assert torch.equal(terms[k], others[k])

@@ -402,6 +402,18 @@ def test_pull_term_reaches_the_policy_through_the_rollout() -> None:
     assert any(not torch.allclose(a, b) for a, b in zip(g_on, g_off, strict=True))  # the term changes the gradient
 
 
+def test_hover_tracking_weights_the_hover_episode_of_the_rollout() -> None:
+    cfg = tiny(rollout_steps=20)  # one HOVER and one GOAL episode
+    paper, _ = _rollout(cfg)
+    none, g_none = _rollout(cfg, weights=LossWeights(hover_tracking=0.0))
+    double, _ = _rollout(cfg, weights=LossWeights(hover_tracking=2.0))
+    hover_part = paper.terms["tracking"] - none.terms["tracking"]
+    assert hover_part > 0 and none.terms["tracking"] > 0  # each episode has some tracking error
+    assert double.terms["tracking"] == pytest.approx(paper.terms["tracking"] + hover_part, rel=1e-5)
+    assert none.terms["avoid"] == pytest.approx(paper.terms["avoid"], rel=1e-6)  # the same rollout
+    assert all(torch.isfinite(g).all() for g in g_none)
+
+
 def test_path_term_reaches_the_policy_through_the_rollout() -> None:
     cfg = tiny(rollout_steps=20, launch_count=(2, 2), launch_speed=(4.0, 4.0), launch_distance=(3.0, 3.0))
     off, _ = _rollout(cfg)

@@ -41,6 +41,10 @@ class LossWeights:
     # exactly the missing half of the full tracking gradient. 1.0 and 0.25 on the quick preset held the drone
     # nearer its point and scored worse on the benchmark (docs/training.md, fifteenth session)
     pull: float = 0.0
+    # not in the paper (which has no episode kinds), 1.0 in every preset: a factor on the tracking (and pull)
+    # term in hover episodes only. Halving tracking everywhere bought hover trials at the follow task's cost
+    # (docs/training.md, twenty-second session); this halves it where the goal stands still
+    hover_tracking: float = 1.0
 
     def __post_init__(self) -> None:
         for name, value in self.as_dict().items():
@@ -76,6 +80,7 @@ def rollout_loss(
     context: int = 0,
     path_clearance: Tensor | None = None,
     path_speed: Tensor | None = None,
+    hover: Tensor | None = None,
 ) -> dict[str, Tensor]:
     """Weighted loss terms of one rollout.
 
@@ -90,6 +95,8 @@ def rollout_loss(
     ``target_velocity``; the ``pull`` term takes only that one.
     path_clearance, path_speed: ``(T, B)`` sideways clearance (margin subtracted, ``+inf`` where none) from the
     path of the most threatening thrown sphere, and that sphere's speed; needed when ``weights.path > 0``.
+    hover: ``(B,)`` bool, the hover episodes, whose tracking and pull terms are scaled by
+    ``weights.hover_tracking``; needed when that is not 1.
     """
     w = weights
     c = int(context)
@@ -97,10 +104,15 @@ def rollout_loss(
         raise ValueError(f"context must be in [0, {velocity.shape[0]}), got {context}")
     v_avg = causal_moving_average(velocity, w.moving_average_steps)[c:]
     target = target_velocity[c:]
-    tracking = F.smooth_l1_loss(v_avg, target.detach(), reduction="none").sum(-1).mean()
+    scale = torch.ones((), dtype=velocity.dtype, device=velocity.device)
+    if w.hover_tracking != 1.0:
+        if hover is None:
+            raise ValueError("weights.hover_tracking != 1 needs hover (which episodes hold a point)")
+        scale = torch.where(hover, w.hover_tracking, 1.0).to(velocity.dtype)  # (B,), broadcast over time
+    tracking = (F.smooth_l1_loss(v_avg, target.detach(), reduction="none").sum(-1) * scale).mean()
     pull = torch.zeros((), dtype=velocity.dtype, device=velocity.device)
     if w.pull > 0:
-        pull = F.smooth_l1_loss(v_avg.detach(), target, reduction="none").sum(-1).mean()
+        pull = (F.smooth_l1_loss(v_avg.detach(), target, reduction="none").sum(-1) * scale).mean()
     v_to = approach_speed[c:].detach().clamp_min(w.min_approach_speed)
     avoid = (F.relu(1.0 - clearance[c:]).square() * v_to).mean()
     collide = (F.softplus(-w.collide_sharpness * clearance[c:]) * v_to).mean()

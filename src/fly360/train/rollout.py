@@ -27,7 +27,7 @@ from fly360.scene.primitives import SceneBatch
 from fly360.sim import DroneState, SimConfig, clearance, reset, sample_dt, step
 from fly360.sim.clearance import path_clearance
 from fly360.sim.views import target_velocity
-from fly360.train.episodes import KIND_NAMES, Episodes, TrainingLauncher
+from fly360.train.episodes import HOVER, KIND_NAMES, Episodes, TrainingLauncher
 from fly360.train.losses import LossWeights, rollout_loss
 
 CLEARANCE_CHUNK = 4096  # environments per batched clearance call (bounds its memory)
@@ -192,7 +192,7 @@ def run_rollout(
             if context is not None:
                 c = context["dt"].shape[0]
                 cols = {k: torch.cat([context[k], x]) for k, x in cols.items()}
-            terms = rollout_loss(**cols, weights=weights, context=c)
+            terms = rollout_loss(**cols, weights=weights, context=c, hover=episodes.kind == HOVER)
             share = n / steps
             if grad:
                 backward(terms["total"] * share)
