@@ -42,8 +42,8 @@ class LossWeights:
     # nearer its point and scored worse on the benchmark (docs/training.md, fifteenth session)
     pull: float = 0.0
     # not in the paper (which has no episode kinds), 1.0 in every preset: a factor on the tracking (and pull)
-    # term in hover episodes only. Halving tracking everywhere bought hover trials at the follow task's cost
-    # (docs/training.md, twenty-second session); this halves it where the goal stands still
+    # term in hover episodes only. 0.5 on the quick preset: one seed held its point and gained hover trials,
+    # another climbed 10 m off its point; the follow task about kept (docs/training.md, twenty-third session)
     hover_tracking: float = 1.0
 
     def __post_init__(self) -> None:
