@@ -17,7 +17,8 @@ from fly360.errors import require_number
 
 @dataclass(frozen=True)
 class LossWeights:
-    """Coefficients of ``../shared/spec/paper-tables/training.csv`` (and one extra term, ``path``, off by default)."""
+    """Coefficients of ``../shared/spec/paper-tables/training.csv``, and extras not in the paper whose defaults
+    leave its objective unchanged (``path``, ``pull``, ``hover_tracking``)."""
 
     # 0.5 on the quick preset: more hover trials collision-free, but a followed target trailed by ~10 m
     # (docs/training.md, twenty-second session)
@@ -104,7 +105,7 @@ def rollout_loss(
         raise ValueError(f"context must be in [0, {velocity.shape[0]}), got {context}")
     v_avg = causal_moving_average(velocity, w.moving_average_steps)[c:]
     target = target_velocity[c:]
-    scale = torch.ones((), dtype=velocity.dtype, device=velocity.device)
+    scale: Tensor | float = 1.0
     if w.hover_tracking != 1.0:
         if hover is None:
             raise ValueError("weights.hover_tracking != 1 needs hover (which episodes hold a point)")
