@@ -13,7 +13,13 @@ The paper preset is run with a smaller batch and shorter rollouts on CPU (``--pa
 checkpointing for the timing (checkpointing re-runs the forward pass inside backward). Timings on a
 shared machine are noisy. Ends with one JSON line.
 
-    python bench/train_step.py [--iterations 3] [--paper-batch 8] [--paper-steps 20]
+With ``--device cuda`` both presets run on the GPU with the torch ray caster (the ``paper`` preset's own
+renderer), the timers synchronise the device, and the ``paper`` run also reports the peak GPU memory of a
+training iteration with the preset's gradient checkpointing, and the wall-clock its full schedule
+(``iterations`` x ``rollout_steps``) would take at the measured pace (the rollout's cost is linear in its
+length). ``scripts/gpu-check.sh`` runs it that way.
+
+    python bench/train_step.py [--iterations 3] [--paper-batch 8] [--paper-steps 20] [--device cpu|cuda]
 """
 
 from __future__ import annotations
@@ -35,30 +41,41 @@ from fly360.train.rollout import run_rollout
 from fly360.train.trainer import Trainer, build_policy, set_threads
 
 
+def synchronizer(device: str):
+    """A function that waits for the device's queued work (a no-op on the CPU), for timers around async calls."""
+    return torch.cuda.synchronize if device == "cuda" else (lambda: None)
+
+
 class Timers:
-    def __init__(self) -> None:
+    def __init__(self, device: str = "cpu") -> None:
         self.total: dict[str, float] = defaultdict(float)
         self.in_backward = False
+        self.sync = synchronizer(device)
 
     def wrap(self, name: str, fn, skip_in_backward: bool = False):
         def timed(*args, **kwargs):
             if skip_in_backward and self.in_backward:
                 return fn(*args, **kwargs)
+            self.sync()
             t0 = time.perf_counter()
             try:
                 return fn(*args, **kwargs)
             finally:
+                self.sync()
                 self.total[name] += time.perf_counter() - t0
 
         return timed
 
 
-def measure(name: str, iterations: int, **changes) -> dict:
-    cfg = preset(name, "fly360", device="cpu", render_backend="cpu", val_every=0, iterations=1000,
+def measure(name: str, iterations: int, device: str = "cpu", **changes) -> dict:
+    """One preset's training iterations, timed by part (see the module docstring)."""
+    backend = "torch" if device == "cuda" else "cpu"
+    cfg = preset(name, "fly360", device=device, render_backend=backend, val_every=0, iterations=1000,
                  grad_checkpoint=False, threads=1, **changes)  # fmt: skip
+    sync = synchronizer(device)
     with tempfile.TemporaryDirectory() as tmp:
         tr = Trainer(cfg, Path(tmp) / "run")
-        timers = Timers()
+        timers = Timers(device)
         tr.controller.perceive = timers.wrap("render", tr.controller.perceive)
         tr.policy.forward = timers.wrap("network_forward", tr.policy.forward, skip_in_backward=True)
         tr.optimizer.step = timers.wrap("optimizer", tr.optimizer.step)
@@ -67,20 +84,24 @@ def measure(name: str, iterations: int, **changes) -> dict:
 
         def backward(self, *a, **k):
             timers.in_backward = True
+            sync()
             t0 = time.perf_counter()
             try:
                 return original_backward(self, *a, **k)
             finally:
+                sync()
                 timers.total["network_backward"] += time.perf_counter() - t0
                 timers.in_backward = False
 
         torch.Tensor.backward = backward
         try:
-            tr.train_iteration()  # warm-up (numba, allocator)
+            tr.train_iteration()  # warm-up (numba, allocator, CUDA kernels)
             timers.total.clear()
+            sync()
             t0 = time.perf_counter()
             for _ in range(iterations):
                 tr.train_iteration()
+            sync()
             wall = time.perf_counter() - t0
         finally:
             torch.Tensor.backward = original_backward
@@ -90,11 +111,35 @@ def measure(name: str, iterations: int, **changes) -> dict:
     shares = {k: round(v / wall, 4) for k, v in sorted(parts.items())}
     overhead = shares["episodes"] + shares["render"] + shares["sim_and_losses"]
     return {
-        "preset": name, "batch": cfg.batch_size, "rollout_steps": cfg.rollout_steps,
+        "preset": name, "device": device, "batch": cfg.batch_size, "rollout_steps": cfg.rollout_steps,
         "policy": cfg.policy_overrides or "paper (64x128, hidden 256)", "iterations": iterations,
         "iterations_per_s": round(iterations / wall, 4),
         "drone_steps_per_s": round(iterations * cfg.batch_size * cfg.rollout_steps / wall, 1),
         "shares": shares, "sim_render_loss_share": round(overhead, 4),
+    }  # fmt: skip
+
+
+def paper_on_gpu(batch: int, steps: int) -> dict:
+    """Peak GPU memory of one ``paper`` training iteration of ``batch`` x ``steps`` with the preset's gradient
+    checkpointing, and the full schedule's wall-clock extrapolated from that iteration's pace."""
+    full = preset("paper", "fly360")
+    cfg = preset("paper", "fly360", val_every=0, batch_size=batch, rollout_steps=steps)
+    with tempfile.TemporaryDirectory() as tmp:
+        tr = Trainer(cfg, Path(tmp) / "run")
+        tr.train_iteration()  # warm-up
+        torch.cuda.synchronize()
+        torch.cuda.reset_peak_memory_stats()
+        t0 = time.perf_counter()
+        tr.train_iteration()
+        torch.cuda.synchronize()
+        wall = time.perf_counter() - t0
+    per_iteration = wall * (full.batch_size / batch) * (full.rollout_steps / steps)
+    return {
+        "batch": batch, "rollout_steps": steps, "grad_checkpoint": cfg.grad_checkpoint,
+        "peak_memory_gib": round(torch.cuda.max_memory_allocated() / 2**30, 3), "iteration_s": round(wall, 3),
+        "full_iteration_s_estimate": round(per_iteration, 2),
+        "full_run_hours_estimate": round(per_iteration * full.iterations / 3600, 2),
+        "full_schedule": {"batch": full.batch_size, "rollout_steps": full.rollout_steps, "iterations": full.iterations},
     }  # fmt: skip
 
 
@@ -176,10 +221,13 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=3)
     ap.add_argument("--paper-batch", type=int, default=8)
     ap.add_argument("--paper-steps", type=int, default=20)
+    ap.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     args = ap.parse_args()
+    if args.device == "cuda" and not torch.cuda.is_available():
+        raise SystemExit("--device cuda: no CUDA GPU is visible to torch")
     set_threads(1)
-    results = [measure("quick", args.iterations)]
-    results.append(measure("paper", max(1, args.iterations - 1), batch_size=args.paper_batch,
+    results = [measure("quick", args.iterations, args.device)]
+    results.append(measure("paper", max(1, args.iterations - 1), args.device, batch_size=args.paper_batch,
                            rollout_steps=args.paper_steps))  # fmt: skip
     for r in results:
         print(f"{r['preset']:6s} B={r['batch']:3d} T={r['rollout_steps']:4d}: {r['iterations_per_s']:.3f} it/s, "
@@ -198,10 +246,19 @@ def main() -> None:
         f"autograd memory per drone-step: {full / 1e6:.2f} MB full, {ckpt / 1e6:.3f} MB checkpointed -> paper "
         f"batch 64 x 600 steps: {memory['paper_64x600_full_gib']} GiB / {memory['paper_64x600_checkpointed_gib']} GiB"
     )
-    paths = sphereconv_paths()
-    print(f"quick network forward + backward per step (B={paths['batch']}): {paths['ms_per_step']}, "
-          f"CSR SphereConv {paths['csr_speedup']:.2f}x the gather path")  # fmt: skip
-    print(json.dumps({"bench": "train_step", "results": results, "memory": memory, "sphereconv_paths": paths}))
+    out = {"bench": "train_step", "device": args.device, "results": results, "memory": memory}
+    if args.device == "cuda":
+        gpu = paper_on_gpu(args.paper_batch, args.paper_steps)
+        print(f"paper on {torch.cuda.get_device_name()}: B={gpu['batch']} T={gpu['rollout_steps']} with gradient "
+              f"checkpointing, peak {gpu['peak_memory_gib']} GiB, {gpu['iteration_s']} s per iteration -> the full "
+              f"schedule ~{gpu['full_run_hours_estimate']} h")  # fmt: skip
+        out["paper_gpu"] = gpu
+    else:  # the CSR SphereConv is the CPU path only
+        paths = sphereconv_paths()
+        print(f"quick network forward + backward per step (B={paths['batch']}): {paths['ms_per_step']}, "
+              f"CSR SphereConv {paths['csr_speedup']:.2f}x the gather path")  # fmt: skip
+        out["sphereconv_paths"] = paths
+    print(json.dumps(out))
 
 
 if __name__ == "__main__":

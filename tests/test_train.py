@@ -509,6 +509,27 @@ def test_resume_reproduces_the_uninterrupted_run(tmp_path: Path) -> None:
     assert [r["total"] for r in _rows(tmp_path / "a")] == [r["total"] for r in _rows(tmp_path / "b")]
 
 
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_tiny_preset_trains_validates_and_resumes_on_cuda(tmp_path: Path) -> None:
+    """The paper preset's GPU path (torch ray caster, device generators, checkpointed activations) on the tiny
+    network. Resumed iterations match the uninterrupted run's to a tolerance, not bitwise: CUDA's backward
+    kernels may sum in another order from call to call."""
+    cfg = tiny(device="cuda", render_backend="torch", grad_checkpoint=True, iterations=4, val_every=2)
+    a = Trainer(cfg, tmp_path / "a")
+    rows_a = a.run(progress=False)
+    assert all(p.is_cuda for p in a.policy.parameters())
+    assert all(math.isfinite(r["total"]) and r["grad_norm"] > 0 for r in rows_a)
+    assert "val_success" in rows_a[1] and 0.0 <= rows_a[1]["val_success"] <= 1.0
+    b = Trainer(cfg, tmp_path / "b")
+    b.run(until=2, progress=False)
+    b = Trainer(cfg, tmp_path / "b", resume=True)
+    rows_b = b.run(progress=False)
+    for ra, rb in zip(rows_a[2:], rows_b, strict=True):
+        assert math.isclose(ra["total"], rb["total"], rel_tol=1e-3), (ra["total"], rb["total"])
+    for pa, pb in zip(a.policy.parameters(), b.policy.parameters(), strict=True):
+        assert torch.allclose(pa, pb, rtol=1e-3, atol=1e-5)
+
+
 def test_init_from_starts_from_a_shipped_policy_and_refuses_another_network(tmp_path: Path) -> None:
     first = Trainer(tiny(iterations=2, val_every=0, seed=1), tmp_path / "first")
     first.run(progress=False)
