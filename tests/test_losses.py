@@ -7,6 +7,7 @@ import math
 import pytest
 import torch
 
+from fly360.errors import Fly360Error
 from fly360.train.losses import LossWeights, causal_moving_average, rollout_loss
 
 
@@ -121,3 +122,37 @@ def test_hover_tracking_scales_the_tracking_term_of_hover_episodes_only() -> Non
     others = rollout_loss(**r)
     for k in ("avoid", "collide", "jerk", "velocity_prediction"):
         assert torch.equal(terms[k], others[k])
+
+
+def test_lineage_tracking_form_is_the_leading_window_against_the_target_now() -> None:
+    r = _rollout(t=40, b=3)
+    terms = rollout_loss(**r, weights=LossWeights(tracking_form="lineage"))
+    v, target = r["velocity"], r["target_velocity"]
+    errors = [torch.linalg.vector_norm(v[t : t + 30].mean(0) - target[t], dim=-1) for t in range(40 - 29)]
+    e = torch.stack(errors)  # (11, B): every step with a whole window of 30 ahead
+    expected = torch.where(e < 1, 0.5 * e**2, e - 0.5).mean()
+    assert math.isclose(terms["tracking"].item(), float(expected), rel_tol=1e-12)
+    paper = rollout_loss(**r)
+    for k in ("avoid", "collide", "acceleration", "jerk", "velocity_prediction"):
+        assert torch.equal(terms[k], paper[k])
+    with pytest.raises(ValueError, match="whole rollout"):
+        rollout_loss(**r, weights=LossWeights(tracking_form="lineage"), context=5)
+    with pytest.raises(ValueError, match="at least 30 steps"):
+        rollout_loss(**_rollout(t=20), weights=LossWeights(tracking_form="lineage"))
+    with pytest.raises(Fly360Error, match="tracking_form"):
+        LossWeights(tracking_form="future")
+
+
+def test_lineage_form_charges_less_for_a_step_aside_that_comes_back() -> None:
+    """Hovering at the origin, the drone steps 0.5 m aside and back (1 s each way): the paper's form compares the
+    target that then points back with the velocities that led out, the lineage's the target before the step
+    with the velocities of the step and the return, which cancel."""
+    dt, steps = 1 / 15, 120
+    v = torch.zeros(steps, 1, 3, dtype=torch.float64)
+    v[30:45, 0, 1], v[45:60, 0, 1] = 0.5, -0.5
+    p = torch.cumsum(v * dt, 0)
+    target = -p / torch.linalg.vector_norm(p, dim=-1, keepdim=True).clamp_min(1.0)  # goal - p, clipped at 1 m/s
+    r = {**_rollout(t=steps, b=1), "velocity": v, "target_velocity": target}
+    paper = rollout_loss(**r)["tracking"].item()
+    lineage = rollout_loss(**r, weights=LossWeights(tracking_form="lineage"))["tracking"].item()
+    assert lineage < 0.5 * paper, (lineage, paper)

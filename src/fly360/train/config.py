@@ -209,6 +209,16 @@ def _validate(c: TrainConfig) -> None:
     mix = c.episode_mix
     if len(mix) != 3 or min(mix) < 0 or sum(mix) <= 0:
         raise Fly360Error(f"episode_mix must be three non-negative shares (hover, goal, moving goal), got {mix}")
+    if c.loss.tracking_form == "lineage":
+        if c.tbptt_window > 0:
+            raise Fly360Error(
+                "loss tracking_form 'lineage' needs the whole rollout: drop tbptt_window (or set it to 0)"
+            )
+        if min(c.rollout_steps, c.val_steps) < c.loss.moving_average_steps:
+            raise Fly360Error(
+                f"loss tracking_form 'lineage' needs rollout_steps and val_steps of at least "
+                f"{c.loss.moving_average_steps} (its window), got {c.rollout_steps} and {c.val_steps}"
+            )
     if c.render_backend not in ("cpu", "torch"):
         raise Fly360Error(f"render_backend must be 'cpu' or 'torch', got {c.render_backend!r}")
 

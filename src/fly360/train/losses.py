@@ -12,13 +12,15 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from fly360.errors import require_number
+from fly360.errors import Fly360Error, require_number
+
+TRACKING_FORMS = ("paper", "lineage")
 
 
 @dataclass(frozen=True)
 class LossWeights:
     """Coefficients of ``../shared/spec/paper-tables/training.csv``, and extras not in the paper whose defaults
-    leave its objective unchanged (``path``, ``pull``, ``hover_tracking``)."""
+    leave its objective unchanged (``path``, ``pull``, ``hover_tracking``, ``tracking_form``)."""
 
     # 0.5 on the quick preset: more hover trials collision-free, but a followed target trailed by ~10 m
     # (docs/training.md, twenty-second session)
@@ -46,9 +48,20 @@ class LossWeights:
     # term in hover episodes only. 0.5 on the quick preset: one seed held its point and gained hover trials,
     # another climbed 10 m off its point; the follow task about kept (docs/training.md, twenty-third session)
     hover_tracking: float = 1.0
+    # "paper": the appendix's formula, SmoothL1 per component of (mean of v over steps t-29..t) - target_t.
+    # "lineage": the form of the lineage's training script (DiffPhysDrone's main_cuda.py, whose coefficients and
+    # zero-weight extra terms the appendix lists), SmoothL1 of the norm of (mean of v over steps t..t+29) -
+    # target_t: the velocity of the next two seconds against the target now, so a step aside that comes back
+    # within the window costs little. Only over the whole rollout (tbptt_window 0).
+    tracking_form: str = "paper"
 
     def __post_init__(self) -> None:
+        if self.tracking_form not in TRACKING_FORMS:
+            raise Fly360Error(f"loss weight tracking_form must be one of {', '.join(TRACKING_FORMS)}, "
+                             f"got {self.tracking_form!r}")  # fmt: skip
         for name, value in self.as_dict().items():
+            if name == "tracking_form":
+                continue
             positive = name in ("collide_sharpness", "path_horizon", "moving_average_steps")
             require_number(value, f"loss weight {name}", positive=positive, integer=name == "moving_average_steps")
 
@@ -66,6 +79,19 @@ def causal_moving_average(x: Tensor, window: int) -> Tensor:
         lagged = torch.cat([torch.zeros_like(csum[:window]), csum[:-window]], 0)
     steps = torch.arange(1, x.shape[0] + 1, device=x.device, dtype=x.dtype).clamp_max(window)
     return (csum - lagged) / steps.reshape(-1, *([1] * (x.dim() - 1)))
+
+
+def _leading_average(velocity: Tensor, target: Tensor, window: int, context: int) -> tuple[Tensor, Tensor]:
+    """Mean velocity over steps ``t .. t + window - 1`` and the target of step ``t``, for every ``t`` with a
+    whole window inside the rollout: ``(T - window + 1, B, 3)`` each."""
+    if context:
+        raise ValueError("the lineage tracking form needs the whole rollout: use tbptt_window 0")
+    steps = velocity.shape[0]
+    if steps < window:
+        raise ValueError(f"the lineage tracking form needs at least {window} steps (the window), got {steps}")
+    csum = torch.cumsum(velocity, 0)
+    before = torch.cat([torch.zeros_like(csum[:1]), csum[:-window]])  # sum up to step t - 1
+    return (csum[window - 1 :] - before) / window, target[: steps - window + 1]
 
 
 def rollout_loss(
@@ -97,20 +123,26 @@ def rollout_loss(
     path_clearance, path_speed: ``(T, B)`` sideways clearance (margin subtracted, ``+inf`` where none) from the
     path of the most threatening thrown sphere, and that sphere's speed; needed when ``weights.path > 0``.
     hover: ``(B,)`` bool, the hover episodes, whose tracking and pull terms are scaled by
-    ``weights.hover_tracking``; needed when that is not 1.
+    ``weights.hover_tracking``; needed when that is not 1. With ``weights.tracking_form == "lineage"`` the
+    tracking term averages over the steps that have a whole leading window, and ``context`` must be 0.
     """
     w = weights
     c = int(context)
     if not 0 <= c < velocity.shape[0]:
         raise ValueError(f"context must be in [0, {velocity.shape[0]}), got {context}")
-    v_avg = causal_moving_average(velocity, w.moving_average_steps)[c:]
-    target = target_velocity[c:]
     scale: Tensor | float = 1.0
     if w.hover_tracking != 1.0:
         if hover is None:
             raise ValueError("weights.hover_tracking != 1 needs hover (which episodes hold a point)")
         scale = torch.where(hover, w.hover_tracking, 1.0).to(velocity.dtype)  # (B,), broadcast over time
-    tracking = (F.smooth_l1_loss(v_avg, target.detach(), reduction="none").sum(-1) * scale).mean()
+    if w.tracking_form == "lineage":
+        v_avg, target = _leading_average(velocity, target_velocity, w.moving_average_steps, c)
+        error = torch.linalg.vector_norm(v_avg - target.detach(), dim=-1)
+        tracking = (F.smooth_l1_loss(error, torch.zeros_like(error), reduction="none") * scale).mean()
+    else:
+        v_avg = causal_moving_average(velocity, w.moving_average_steps)[c:]
+        target = target_velocity[c:]
+        tracking = (F.smooth_l1_loss(v_avg, target.detach(), reduction="none").sum(-1) * scale).mean()
     pull = torch.zeros((), dtype=velocity.dtype, device=velocity.device)
     if w.pull > 0:
         pull = (F.smooth_l1_loss(v_avg.detach(), target, reduction="none").sum(-1) * scale).mean()

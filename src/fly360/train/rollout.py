@@ -147,6 +147,7 @@ def run_rollout(
         scenes, launcher = episodes.scenes, episodes.launcher
         scenes, launcher = launcher.update(scenes, state)
         goal = episodes.goal
+        hover = episodes.kind == HOVER
         context: dict[str, Tensor] | None = None
         done = 0
         while done < steps:
@@ -192,7 +193,7 @@ def run_rollout(
             if context is not None:
                 c = context["dt"].shape[0]
                 cols = {k: torch.cat([context[k], x]) for k, x in cols.items()}
-            terms = rollout_loss(**cols, weights=weights, context=c, hover=episodes.kind == HOVER)
+            terms = rollout_loss(**cols, weights=weights, context=c, hover=hover)
             share = n / steps
             if grad:
                 backward(terms["total"] * share)
