@@ -94,6 +94,14 @@ def _leading_average(velocity: Tensor, target: Tensor, window: int, context: int
     return (csum[window - 1 :] - before) / window, target[: steps - window + 1]
 
 
+def _smooth_l1(a: Tensor, b: Tensor, of_norm: bool) -> Tensor:
+    """SmoothL1 of ``a - b`` ``(..., 3)``: summed over the components, or of the difference's norm."""
+    if of_norm:
+        error = torch.linalg.vector_norm(a - b, dim=-1)
+        return F.smooth_l1_loss(error, torch.zeros_like(error), reduction="none")
+    return F.smooth_l1_loss(a, b, reduction="none").sum(-1)
+
+
 def rollout_loss(
     *,
     velocity: Tensor,
@@ -135,17 +143,15 @@ def rollout_loss(
         if hover is None:
             raise ValueError("weights.hover_tracking != 1 needs hover (which episodes hold a point)")
         scale = torch.where(hover, w.hover_tracking, 1.0).to(velocity.dtype)  # (B,), broadcast over time
-    if w.tracking_form == "lineage":
+    lineage = w.tracking_form == "lineage"
+    if lineage:
         v_avg, target = _leading_average(velocity, target_velocity, w.moving_average_steps, c)
-        error = torch.linalg.vector_norm(v_avg - target.detach(), dim=-1)
-        tracking = (F.smooth_l1_loss(error, torch.zeros_like(error), reduction="none") * scale).mean()
     else:
-        v_avg = causal_moving_average(velocity, w.moving_average_steps)[c:]
-        target = target_velocity[c:]
-        tracking = (F.smooth_l1_loss(v_avg, target.detach(), reduction="none").sum(-1) * scale).mean()
+        v_avg, target = causal_moving_average(velocity, w.moving_average_steps)[c:], target_velocity[c:]
+    tracking = (_smooth_l1(v_avg, target.detach(), of_norm=lineage) * scale).mean()
     pull = torch.zeros((), dtype=velocity.dtype, device=velocity.device)
     if w.pull > 0:
-        pull = (F.smooth_l1_loss(v_avg.detach(), target, reduction="none").sum(-1) * scale).mean()
+        pull = (_smooth_l1(v_avg.detach(), target, of_norm=lineage) * scale).mean()
     v_to = approach_speed[c:].detach().clamp_min(w.min_approach_speed)
     avoid = (F.relu(1.0 - clearance[c:]).square() * v_to).mean()
     collide = (F.softplus(-w.collide_sharpness * clearance[c:]) * v_to).mean()
