@@ -72,10 +72,10 @@ def measure(name: str, iterations: int, device: str = "cpu", **changes) -> dict:
     backend = "torch" if device == "cuda" else "cpu"
     cfg = preset(name, "fly360", device=device, render_backend=backend, val_every=0, iterations=1000,
                  grad_checkpoint=False, threads=1, **changes)  # fmt: skip
-    sync = synchronizer(device)
     with tempfile.TemporaryDirectory() as tmp:
         tr = Trainer(cfg, Path(tmp) / "run")
         timers = Timers(device)
+        sync = timers.sync
         tr.controller.perceive = timers.wrap("render", tr.controller.perceive)
         tr.policy.forward = timers.wrap("network_forward", tr.policy.forward, skip_in_backward=True)
         tr.optimizer.step = timers.wrap("optimizer", tr.optimizer.step)

@@ -91,9 +91,8 @@ def _leading_average(velocity: Tensor, target: Tensor, window: int, context: int
     steps = velocity.shape[0]
     if steps < window:
         raise ValueError(f"the lineage tracking form needs at least {window} steps (the window), got {steps}")
-    csum = torch.cumsum(velocity, 0)
-    before = torch.cat([torch.zeros_like(csum[:1]), csum[:-window]])  # sum up to step t - 1
-    return (csum[window - 1 :] - before) / window, target[: steps - window + 1]
+    # the trailing mean ending at step t + window - 1 is the leading mean starting at t
+    return causal_moving_average(velocity, window)[window - 1 :], target[: steps - window + 1]
 
 
 def _smooth_l1(a: Tensor, b: Tensor, of_norm: bool) -> Tensor:
