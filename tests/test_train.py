@@ -118,9 +118,12 @@ def test_the_gradient_decay_reaches_the_trainers_simulator(tmp_path: Path) -> No
 
 
 def test_loss_weights_are_set_one_by_one_over_the_preset() -> None:
-    assert preset("quick").loss == preset("paper").loss == LossWeights()  # the paper's objective
+    assert preset("paper").loss == LossWeights()  # the paper's objective
+    assert preset("quick").loss == LossWeights(tracking_form="lineage")  # with the lineage script's window
     cfg = preset("quick", loss={"path": 1.5, "avoid": 2.0})
     assert (cfg.loss.path, cfg.loss.avoid, cfg.loss.collide) == (1.5, 2.0, LossWeights().collide)
+    assert cfg.loss.tracking_form == "lineage"  # the preset's own choices stay unless named
+    assert preset("quick", loss={"tracking_form": "paper"}).loss == LossWeights()
     assert cfg.replace(loss={"path": 0.5}).loss == dataclasses.replace(cfg.loss, path=0.5)  # as on --resume
     with pytest.raises(Fly360Error, match="unknown loss weight"):
         preset("quick", loss={"pth": 1.0})

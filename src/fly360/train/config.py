@@ -259,12 +259,13 @@ def preset(name: str, method: str = "fly360", **changes: Any) -> TrainConfig:
     elif name == "quick":
         # throws the drone can dodge, homing on it until their last 2-3.5 m: straight throws from a few metres
         # taught the CPU runs to wander about blind (docs/training.md, fifth session); from low elevations, where
-        # the drone among clutter was hit most (eleventh session); 750 iterations fit 45 min on two ranks here
+        # the drone among clutter was hit most (eleventh session); 750 iterations fit 45 min on two ranks here;
+        # the lineage script's leading tracking window: 45% of hover trials against 39% over four seeds (25th)
         base.update(
             policy_overrides=quick_net, iterations=750, batch_size=16, rollout_steps=128, val_every=50,
             val_batch=16, val_steps=225, checkpoint_minutes=3.0, threads=1, episode_mix=(0.7, 0.15, 0.15),
             launch_count=(2, 4), launch_speed=(2.0, 4.5), launch_distance=(5.0, 9.0), launch_homing=(2.0, 3.5),
-            launch_elevation=(-10.0, 25.0),
+            launch_elevation=(-10.0, 25.0), loss=LossWeights(tracking_form="lineage"),
         )  # fmt: skip
     else:
         base.update(

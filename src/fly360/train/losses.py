@@ -52,9 +52,9 @@ class LossWeights:
     # "lineage": the form of the lineage's training script (DiffPhysDrone's main_cuda.py, whose coefficients and
     # zero-weight extra terms the appendix lists), SmoothL1 of the norm of (mean of v over steps t..t+29) -
     # target_t: the velocity of the next two seconds against the target now, so a step aside that comes back
-    # within the window costs little. Only over the whole rollout (tbptt_window 0). On the quick preset two seeds
-    # each scored 26 hover trials of 320 more than the preset's runs of the same seeds, held the point as closely
-    # and followed a target more closely (docs/training.md, twenty-fourth session)
+    # within the window costs little. Only over the whole rollout (tbptt_window 0). The quick preset's: over four
+    # seeds 45% of the benchmark's easiest hover trials collision-free against the paper form's 39% (three seeds
+    # gained 26 of 320, one lost 6), holding the point as closely (docs/training.md, twenty-fifth session)
     tracking_form: str = "paper"
 
     def __post_init__(self) -> None:
