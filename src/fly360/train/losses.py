@@ -54,7 +54,8 @@ class LossWeights:
     # target_t: the velocity of the next two seconds against the target now, so a step aside that comes back
     # within the window costs little. Only over the whole rollout (tbptt_window 0). The quick preset's: over four
     # seeds 45% of the benchmark's easiest hover trials collision-free against the paper form's 39% (three seeds
-    # gained 26 of 320, one lost 6), holding the point as closely (docs/training.md, twenty-fifth session)
+    # gained 26 of 320, one lost 6), holding the point as closely; it films worse (19% of the 3 m/s film trials
+    # against 47%; docs/training.md, twenty-fifth session)
     tracking_form: str = "paper"
 
     def __post_init__(self) -> None:
