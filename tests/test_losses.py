@@ -143,6 +143,32 @@ def test_lineage_tracking_form_is_the_leading_window_against_the_target_now() ->
         LossWeights(tracking_form="future")
 
 
+def test_hover_lineage_form_scores_hover_episodes_by_the_lineage_and_the_others_by_the_paper() -> None:
+    """Each episode's tracking term is the mean over its own scored steps (11 leading windows or all 40 steps),
+    then the batch mean: the per-episode terms of the two forms, picked by ``hover``."""
+    r = _rollout(t=40, b=3)
+    hover = torch.tensor([True, False, True])
+    with pytest.raises(ValueError, match="needs hover"):
+        rollout_loss(**r, weights=LossWeights(tracking_form="hover-lineage"))
+    v, target = r["velocity"], r["target_velocity"]
+    e = torch.stack([torch.linalg.vector_norm(v[t : t + 30].mean(0) - target[t], dim=-1) for t in range(11)])
+    lineage = torch.where(e < 1, 0.5 * e**2, e - 0.5).mean(0)  # (B,)
+    diff = (causal_moving_average(v, 30) - target).abs()
+    paper = torch.where(diff < 1, 0.5 * diff**2, diff - 0.5).sum(-1).mean(0)  # (B,)
+    weights = LossWeights(tracking_form="hover-lineage", hover_tracking=0.5, pull=1.0)
+    terms = rollout_loss(**r, weights=weights, hover=hover)
+    expected = (0.5 * lineage[0] + paper[1] + 0.5 * lineage[2]) / 3
+    assert math.isclose(terms["tracking"].item(), float(expected), rel_tol=1e-12)
+    assert math.isclose(terms["pull"].item(), float(expected), rel_tol=1e-12)
+    everywhere = {"lineage": torch.ones(3, dtype=torch.bool), "paper": torch.zeros(3, dtype=torch.bool)}
+    for form, mask in everywhere.items():  # all hover: the lineage form; none: the paper's
+        mixed = rollout_loss(**r, weights=LossWeights(tracking_form="hover-lineage"), hover=mask)["tracking"]
+        alone = rollout_loss(**r, weights=LossWeights(tracking_form=form))["tracking"]
+        assert math.isclose(mixed.item(), alone.item(), rel_tol=1e-12)
+    with pytest.raises(ValueError, match="whole rollout"):
+        rollout_loss(**r, weights=LossWeights(tracking_form="hover-lineage"), hover=hover, context=5)
+
+
 def test_lineage_form_charges_less_for_a_step_aside_that_comes_back() -> None:
     """Hovering at the origin, the drone steps 0.5 m aside and back (1 s each way): the paper's form compares the
     target that then points back with the velocities that led out, the lineage's the target before the step

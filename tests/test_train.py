@@ -110,6 +110,8 @@ def test_bad_config_is_refused_with_a_hint() -> None:
         tiny(tbptt_window=4, loss={"tracking_form": "lineage"})
     with pytest.raises(Fly360Error, match="rollout_steps and val_steps of at least 30"):
         tiny(loss={"tracking_form": "lineage"})  # 12 steps
+    with pytest.raises(Fly360Error, match="tracking_form 'hover-lineage' needs the whole rollout"):
+        tiny(tbptt_window=4, rollout_steps=36, val_steps=36, loss={"tracking_form": "hover-lineage"})
 
 
 def test_the_gradient_decay_reaches_the_trainers_simulator(tmp_path: Path) -> None:
@@ -134,7 +136,7 @@ def test_loss_weights_are_set_one_by_one_over_the_preset() -> None:
     [({"avoid": -1.0}, "avoid must be a non-negative"), ({"collide": float("nan")}, "collide must be"),
      ({"collide_sharpness": 0.0}, "collide_sharpness must be a positive"), ({"tracking": "1"}, "tracking must be"),
      ({"moving_average_steps": 2.5}, "moving_average_steps must be a positive integer"),
-     ({"tracking_form": "future"}, "tracking_form must be one of paper, lineage")],
+     ({"tracking_form": "future"}, "tracking_form must be one of paper, lineage, hover-lineage")],
 )  # fmt: skip
 def test_bad_loss_weights_are_refused_by_name(change: dict, message: str) -> None:
     with pytest.raises(Fly360Error, match=message):
@@ -422,10 +424,11 @@ def test_hover_tracking_weights_the_hover_episode_of_the_rollout() -> None:
     assert all(torch.isfinite(g).all() for g in g_none)
 
 
-def test_lineage_tracking_form_changes_only_the_tracking_term_of_the_rollout() -> None:
+@pytest.mark.parametrize("form", ["lineage", "hover-lineage"])
+def test_leading_window_tracking_forms_change_only_the_tracking_term_of_the_rollout(form: str) -> None:
     cfg = tiny(rollout_steps=36)  # at least the 30-step window
     paper, g_paper = _rollout(cfg)
-    lineage, g_lineage = _rollout(cfg, weights=LossWeights(tracking_form="lineage"))
+    lineage, g_lineage = _rollout(cfg, weights=LossWeights(tracking_form=form))
     assert lineage.terms["tracking"] > 0 and lineage.terms["tracking"] != pytest.approx(paper.terms["tracking"])
     for k in ("avoid", "collide", "velocity_prediction"):
         assert lineage.terms[k] == pytest.approx(paper.terms[k], rel=1e-6)  # the same rollout

@@ -16,7 +16,7 @@ from typing import Any
 from fly360.errors import Fly360Error, require_number
 from fly360.policies import REGISTRY
 from fly360.sim.obstacles import THROW_ELEVATION_BAND
-from fly360.train.losses import LossWeights
+from fly360.train.losses import LEADING_WINDOW_FORMS, LossWeights
 
 YAW_STRATEGIES = ("fixed-random", "free")
 DEVICES = ("cpu", "cuda")
@@ -209,14 +209,15 @@ def _validate(c: TrainConfig) -> None:
     mix = c.episode_mix
     if len(mix) != 3 or min(mix) < 0 or sum(mix) <= 0:
         raise Fly360Error(f"episode_mix must be three non-negative shares (hover, goal, moving goal), got {mix}")
-    if c.loss.tracking_form == "lineage":
+    form = c.loss.tracking_form
+    if form in LEADING_WINDOW_FORMS:
         if c.tbptt_window > 0:
             raise Fly360Error(
-                "loss tracking_form 'lineage' needs the whole rollout: drop tbptt_window (or set it to 0)"
+                f"loss tracking_form {form!r} needs the whole rollout: drop tbptt_window (or set it to 0)"
             )
         if min(c.rollout_steps, c.val_steps) < c.loss.moving_average_steps:
             raise Fly360Error(
-                f"loss tracking_form 'lineage' needs rollout_steps and val_steps of at least "
+                f"loss tracking_form {form!r} needs rollout_steps and val_steps of at least "
                 f"{c.loss.moving_average_steps} (its window), got {c.rollout_steps} and {c.val_steps}"
             )
     if c.render_backend not in ("cpu", "torch"):

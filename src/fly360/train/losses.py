@@ -14,7 +14,8 @@ from torch import Tensor
 
 from fly360.errors import Fly360Error, require_number
 
-TRACKING_FORMS = ("paper", "lineage")
+TRACKING_FORMS = ("paper", "lineage", "hover-lineage")
+LEADING_WINDOW_FORMS = ("lineage", "hover-lineage")  # forms that need whole rollouts of at least the window
 
 
 @dataclass(frozen=True)
@@ -56,6 +57,10 @@ class LossWeights:
     # seeds 45% of the benchmark's easiest hover trials collision-free against the paper form's 39% (three seeds
     # gained 26 of 320, one lost 6), holding the point as closely; it films worse (19% of the 3 m/s film trials
     # against 47%; docs/training.md, twenty-fifth session)
+    # "hover-lineage": the lineage form in hover episodes, the paper form in goal and moving-goal episodes (each
+    # episode's term a mean over its own steps), to keep the film task. On the quick preset's seed 0 it filmed no
+    # better (5/20 against 4/20) and lost hover trials (62/160 against 91/160; docs/training.md, twenty-sixth
+    # session)
     tracking_form: str = "paper"
 
     def __post_init__(self) -> None:
@@ -133,8 +138,9 @@ def rollout_loss(
     path_clearance, path_speed: ``(T, B)`` sideways clearance (margin subtracted, ``+inf`` where none) from the
     path of the most threatening thrown sphere, and that sphere's speed; needed when ``weights.path > 0``.
     hover: ``(B,)`` bool, the hover episodes, whose tracking and pull terms are scaled by
-    ``weights.hover_tracking``; needed when that is not 1. With ``weights.tracking_form == "lineage"`` the
-    tracking term averages over the steps that have a whole leading window, and ``context`` must be 0.
+    ``weights.hover_tracking``; needed when that is not 1 and for ``tracking_form "hover-lineage"``. The
+    lineage form's tracking term averages over the steps that have a whole leading window, and ``context`` must
+    be 0.
     """
     w = weights
     c = int(context)
@@ -145,15 +151,29 @@ def rollout_loss(
         if hover is None:
             raise ValueError("weights.hover_tracking != 1 needs hover (which episodes hold a point)")
         scale = torch.where(hover, w.hover_tracking, 1.0).to(velocity.dtype)  # (B,), broadcast over time
-    lineage = w.tracking_form == "lineage"
-    if lineage:
-        v_avg, target = _leading_average(velocity, target_velocity, w.moving_average_steps, c)
-    else:
-        v_avg, target = causal_moving_average(velocity, w.moving_average_steps)[c:], target_velocity[c:]
-    tracking = (_smooth_l1(v_avg, target.detach(), of_norm=lineage) * scale).mean()
+    if w.tracking_form == "hover-lineage" and hover is None:
+        raise ValueError("tracking_form 'hover-lineage' needs hover (which episodes hold a point)")
+    windows = {}  # form -> (averaged velocity, target) over the steps the form scores
+    if w.tracking_form != "lineage":
+        windows["paper"] = causal_moving_average(velocity, w.moving_average_steps)[c:], target_velocity[c:]
+    if w.tracking_form != "paper":
+        windows["lineage"] = _leading_average(velocity, target_velocity, w.moving_average_steps, c)
+
+    def per_episode(through_velocity: bool) -> Tensor:
+        """The tracking error of each episode ``(B,)``, differentiated through the velocity or the target."""
+        error = {
+            form: _smooth_l1(v_avg if through_velocity else v_avg.detach(),
+                             target.detach() if through_velocity else target, of_norm=form == "lineage").mean(0)
+            for form, (v_avg, target) in windows.items()
+        }  # fmt: skip
+        if w.tracking_form == "hover-lineage":
+            return torch.where(hover, error["lineage"], error["paper"])
+        return error[w.tracking_form]
+
+    tracking = (per_episode(through_velocity=True) * scale).mean()
     pull = torch.zeros((), dtype=velocity.dtype, device=velocity.device)
     if w.pull > 0:
-        pull = (_smooth_l1(v_avg.detach(), target, of_norm=lineage) * scale).mean()
+        pull = (per_episode(through_velocity=False) * scale).mean()
     v_to = approach_speed[c:].detach().clamp_min(w.min_approach_speed)
     avoid = (F.relu(1.0 - clearance[c:]).square() * v_to).mean()
     collide = (F.softplus(-w.collide_sharpness * clearance[c:]) * v_to).mean()
