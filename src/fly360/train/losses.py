@@ -31,6 +31,8 @@ class LossWeights:
     collide_sharpness: float = 32.0  # gamma in softplus(-gamma d)
     acceleration: float = 0.01
     jerk: float = 0.001
+    # summed over the three components; the lineage script's mean weighs it a third as much. A third of 2.0 on the
+    # quick preset's seed 1: 39/160 hover trials against 48/160 (docs/training.md, twenty-sixth session)
     velocity_prediction: float = 2.0
     moving_average_steps: int = 30
     min_approach_speed: float = 1.0  # v_to is clamped from below and carries no gradient
