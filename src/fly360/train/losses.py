@@ -61,8 +61,8 @@ class LossWeights:
     # against 47%; docs/training.md, twenty-fifth session)
     # "hover-lineage": the lineage form in hover episodes, the paper form in goal and moving-goal episodes (each
     # episode's term a mean over its own steps), to keep the film task. On the quick preset's seed 0 it filmed no
-    # better (5/20 against 4/20) and lost hover trials (62/160 against 91/160; docs/training.md, twenty-sixth
-    # session)
+    # better (5/20 against 4/20) and lost hover trials (114/320 against 171/320; docs/training.md,
+    # twenty-sixth session)
     tracking_form: str = "paper"
 
     def __post_init__(self) -> None:
