@@ -74,6 +74,29 @@ def test_fp32_fast_path_equals_the_network(name, overrides, batch):
     torch.testing.assert_close(h_got, h_want, atol=1e-5, rtol=1e-5)
 
 
+def test_convolutions_are_packed_for_each_thread_count_and_batch_they_meet():
+    """oneDNN's packed layout suits one (threads, batch) pair: the benchmark builds its policy at the default
+    thread count and steps every trial as one batch on one thread. Each pair met gets its own packing, and
+    the actions stay those of the network whichever pair comes first."""
+    from fly360.policies.inference import _ConvStage
+
+    torch.manual_seed(3)
+    policy = build("fly360", height=32, width=64, pool=2, hidden=64).eval()
+    rescale_to_unit_activations(policy, *_random_sequence(policy, 3, 2, seed=4))
+    fast = optimize_for_inference(policy, "float32", "float32")
+    before = torch.get_num_threads()
+    try:
+        for threads, batch in ((2, 3), (1, 1), (1, 3), (2, 3)):
+            torch.set_num_threads(threads)
+            depth, obs = _random_sequence(policy, 3, batch, seed=threads + batch)
+            want = rollout(policy, depth, obs)[0]
+            torch.testing.assert_close(rollout(fast, depth, obs)[0], want, atol=1e-5 * want.abs().max(), rtol=1e-5)
+    finally:
+        torch.set_num_threads(before)
+    convs = [s for s in fast.stages if isinstance(s, _ConvStage)]
+    assert len(convs) >= 2 and all(set(c.packed) == {(2, 3), (1, 1), (1, 3)} for c in convs)
+
+
 @pytest.mark.parametrize(
     ("conv_dtype", "proj_dtype"),
     [_proj_param(c, p) for c in ("float32", "bfloat16") for p in PROJ_DTYPES],

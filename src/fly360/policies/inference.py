@@ -118,24 +118,39 @@ class _PadStage(nn.Module):
 
 
 class _ConvStage(nn.Module):
-    """Planar conv on NHWC: oneDNN convolution, prepacked weight, fused act (channels-last in and out)."""
+    """Planar conv on NHWC: oneDNN convolution, prepacked weight, fused act (channels-last in and out).
+
+    oneDNN picks the packed weight layout for one thread count and batch size; run with another, it re-orders
+    the weight on every call (measured 5-10x slower). So the weight is packed on first use for each
+    ``(torch threads, batch)`` pair it meets, and that packing is kept.
+    """
 
     def __init__(self, conv: nn.Conv2d, relu: bool, dtype: torch.dtype, in_shape: tuple[int, int, int]) -> None:
         super().__init__()
         if conv.padding_mode != "zeros" or isinstance(conv.padding, str):
             raise Fly360Error(f"optimize_for_inference: unsupported conv padding {conv.padding!r}")
         self.args = (list(conv.padding), list(conv.stride), list(conv.dilation), conv.groups)
-        w = conv.weight.detach().to(dtype, copy=True)
-        packed = torch.ops.mkldnn._reorder_convolution_weight(w, *self.args[:3], conv.groups, [1, *in_shape])
-        self.register_buffer("weight", packed, persistent=False)
+        self.in_shape = list(in_shape)
+        self.register_buffer("weight", conv.weight.detach().to(dtype, copy=True), persistent=False)
         bias = conv.bias.detach() if conv.bias is not None else torch.zeros(conv.out_channels)
         self.register_buffer("bias", bias.to(dtype, copy=True), persistent=False)
         self.attr, self.scalars = _act(relu)
         self.fused = relu
+        self.packed: dict[tuple[int, int], Tensor] = {}
+
+    def packed_weight(self, batch: int) -> Tensor:
+        """The weight packed for ``batch`` inputs at the current torch thread count (packed once per pair)."""
+        key = (torch.get_num_threads(), batch)
+        if key not in self.packed:
+            self.packed[key] = torch.ops.mkldnn._reorder_convolution_weight(
+                self.weight, *self.args[:3], self.args[3], [batch, *self.in_shape]
+            )
+        return self.packed[key]
 
     def forward(self, x: Tensor) -> Tensor:
         xc = x.permute(0, 3, 1, 2).to(self.weight.dtype)  # a channels-last view, no copy
-        y = torch.ops.mkldnn._convolution_pointwise(xc, self.weight, self.bias, *self.args, self.attr, self.scalars, "")
+        w = self.packed_weight(x.shape[0])
+        y = torch.ops.mkldnn._convolution_pointwise(xc, w, self.bias, *self.args, self.attr, self.scalars, "")
         return y.permute(0, 2, 3, 1).contiguous()  # no-op: oneDNN keeps channels-last
 
 
