@@ -117,6 +117,24 @@ def test_encode_depth_closed_form():
     assert abs(noisy.mean().item() - 0.4) < 2e-3 and abs(noisy.std().item() - 0.02) < 2e-3
 
 
+def test_block_noise_reaches_a_pooling_network_as_its_own_pixel_noise():
+    """Per-pixel draws come out of a 4x4 max-pool as the max of 16 (mean +1.77 std, 0.55 of the spread); one
+    draw per block comes out as N(0, std), so the pooled input is unbiased."""
+    from fly360.errors import Fly360Error
+
+    depth, std, g = torch.full((8, 1, 64, 128), 3.0), 0.02, torch.Generator().manual_seed(0)
+    per_pixel = torch.nn.functional.max_pool2d(encode_depth(depth, std, g), 4) - 0.4
+    per_block = encode_depth(depth, std, g, noise_block=4)
+    pooled = torch.nn.functional.max_pool2d(per_block, 4) - 0.4
+    assert abs(pooled.mean().item()) < 1e-3 and abs(pooled.std().item() - std) < 1e-3
+    assert abs(per_pixel.mean().item() - 1.766 * std) < 1e-3 and abs(per_pixel.std().item() - 0.545 * std) < 1e-3
+    blocks = per_block.reshape(8, 1, 16, 4, 32, 4)
+    assert torch.equal(blocks, blocks[:, :, :, :1, :, :1].expand_as(blocks))  # constant within each block
+    assert torch.equal(encode_depth(depth, 0.0, noise_block=4), encode_depth(depth))  # no noise, no effect
+    with pytest.raises(Fly360Error, match="noise_block 5 must be >= 1 and divide the image 64x128"):
+        encode_depth(depth, std, noise_block=5)
+
+
 def _conv(cin, cout, k):
     return cin * cout * k * k + cout
 

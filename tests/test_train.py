@@ -15,11 +15,11 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from fly360.cli import main
-from fly360.control import PolicyController, RenderSettings
+from fly360.control import PolicyController, RenderSettings, Situation
 from fly360.errors import Fly360Error
 from fly360.policies import REGISTRY, load
-from fly360.policies.base import OBS_DIM
-from fly360.sim import SimConfig, clearance
+from fly360.policies.base import OBS_DIM, encode_depth
+from fly360.sim import SimConfig, clearance, reset
 from fly360.train.checkpoint import atomic_directory
 from fly360.train.config import PRESETS, TrainConfig, preset
 from fly360.train.episodes import GOAL, HOVER, MOVING, FixedThrows, sample_episodes
@@ -117,6 +117,25 @@ def test_bad_config_is_refused_with_a_hint() -> None:
 def test_the_gradient_decay_reaches_the_trainers_simulator(tmp_path: Path) -> None:
     assert preset("quick").grad_decay == preset("paper").grad_decay == SimConfig().grad_decay  # the paper's 0.4
     assert Trainer(tiny(grad_decay=0.7), tmp_path / "run").sim.grad_decay == 0.7
+
+
+@pytest.mark.parametrize("pooled", [False, True])
+def test_pooled_depth_noise_reaches_the_network_one_draw_per_pooled_block(tmp_path: Path, pooled: bool) -> None:
+    """With ``depth_noise_pooled`` the trainer's controller hands a pool-2 network noise that is constant over
+    each 2x2 block (so the pooled input gets N(0, 0.02)); without it, a draw per rendered pixel."""
+    cfg = tiny(policy_overrides={"height": 16, "width": 32, "hidden": 32, "pool": 2}, depth_noise_pooled=pooled)
+    ctl = Trainer(cfg, tmp_path / "run").controller
+    assert ctl.settings.depth_noise == 0.02 and ctl.policy.input_pool == 2
+    seen = []
+    forward = ctl.policy.forward
+    ctl.policy.forward = lambda x, *a: (seen.append(x), forward(x, *a))[1]
+    ep = sample_episodes(cfg, np.random.default_rng(5), [21], kinds=[HOVER], max_steps=2)
+    ctl.generator = torch.Generator().manual_seed(0)
+    situation = Situation(reset(ep.start, SimConfig()), ep.scenes, ep.goal, ep.max_speed, ep.margin)
+    ctl.act(situation)
+    noise = (seen[0] - encode_depth(ctl.last_depth)).reshape(1, 1, 8, 2, 16, 2)
+    constant = bool(torch.allclose(noise, noise[:, :, :, :1, :, :1].expand_as(noise), atol=1e-6))
+    assert constant == pooled and 0.01 < float(noise.std()) < 0.03
 
 
 def test_loss_weights_are_set_one_by_one_over_the_preset() -> None:

@@ -50,6 +50,8 @@ class Controller(Protocol):
 class RenderSettings:
     max_range: float = 30.0  # beyond the encoding's 24 m clamp, so far obstacles read as "far"
     depth_noise: float = 0.0  # std of N(0, .) added to the encoded depth (0.02 in training)
+    # one noise draw per block the network max-pools (so it sees N(0, depth_noise)), not per rendered pixel
+    depth_noise_pooled: bool = False
     backend: str = "cpu"
 
 
@@ -108,7 +110,8 @@ class PolicyController:
             x = depth.to(p.device, p.dtype)
         else:
             self.last_depth = depth.detach()
-            x = encode_depth(depth.to(p.device, p.dtype), self.settings.depth_noise, self.generator)
+            block = self.policy.input_pool if self.settings.depth_noise_pooled else 1
+            x = encode_depth(depth.to(p.device, p.dtype), self.settings.depth_noise, self.generator, block)
         obs = situation.observation().to(p.device, p.dtype)
         if self.checkpoint and torch.is_grad_enabled():
             from torch.utils.checkpoint import checkpoint

@@ -25,18 +25,29 @@ DEPTH_MIN, DEPTH_MAX = 0.3, 24.0
 State = tuple[Tensor, ...]
 
 
-def encode_depth(depth: Tensor, noise_std: float = 0.0, generator: torch.Generator | None = None) -> Tensor:
+def encode_depth(
+    depth: Tensor, noise_std: float = 0.0, generator: torch.Generator | None = None, noise_block: int = 1
+) -> Tensor:
     """Metric depth (m) -> policy input, ``3 / clamp(d, 0.3, 24) - 0.6`` (design section 2).
 
     The trainer and every runtime call this before the policy. NaN/inf (no measurement) read as max range;
     the depth map is never normalised per frame. ``noise_std`` adds N(0, std) noise to the encoded value
-    (0.02 in training).
+    (0.02 in training). With ``noise_block = k`` one draw is shared by each k x k block of pixels: a network
+    that max-pools its input by k then sees N(0, std) on each of its input pixels, where independent draws per
+    pixel would reach it as the max of k * k of them (for k = 4: a bias of +1.77 std, and 0.55 of the spread).
+    H and W must then be multiples of k.
     """
     d = torch.nan_to_num(depth, nan=DEPTH_MAX, posinf=DEPTH_MAX, neginf=DEPTH_MIN)
     x = 3.0 / d.clamp(DEPTH_MIN, DEPTH_MAX) - 0.6
-    if noise_std > 0:
-        x = x + noise_std * torch.randn(x.shape, generator=generator, dtype=x.dtype, device=x.device)
-    return x
+    if noise_std <= 0:
+        return x
+    if noise_block == 1:
+        return x + noise_std * torch.randn(x.shape, generator=generator, dtype=x.dtype, device=x.device)
+    k, (*lead, h, w) = int(noise_block), x.shape
+    if k < 1 or h % k or w % k:
+        raise Fly360Error(f"encode_depth: noise_block {noise_block} must be >= 1 and divide the image {h}x{w}")
+    noise = torch.randn((*lead, h // k, w // k), generator=generator, dtype=x.dtype, device=x.device)
+    return x + noise_std * noise[..., :, None, :, None].expand(*lead, h // k, k, w // k, k).reshape(x.shape)
 
 
 MODALITIES = ("depth", "rgb")
@@ -116,6 +127,11 @@ class Policy(nn.Module):
 
     def num_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())
+
+    @property
+    def input_pool(self) -> int:
+        """The factor by which the network max-pools its depth input before anything else (1: none)."""
+        return 1
 
     def forward(self, depth: Tensor, obs: Tensor, state: State | None = None) -> tuple[Tensor, State]:
         self._check_inputs(depth, obs)

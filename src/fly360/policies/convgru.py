@@ -121,6 +121,10 @@ class ConvGRUPolicy(Policy):
                 if m.bias is not None:
                     nn.init.zeros_(m.bias)
 
+    @property
+    def input_pool(self) -> int:
+        return self.pool.kernel_size if isinstance(self.pool, nn.MaxPool2d) else 1
+
     def state_shapes(self) -> tuple[tuple[int, ...], ...]:
         if not self.motion_lag:
             return ((self.hidden,),)

@@ -246,6 +246,10 @@ class InferencePolicy(Policy):
     def state_shapes(self) -> tuple[tuple[int, ...], ...]:
         return self.source_state_shapes
 
+    @property
+    def input_pool(self) -> int:
+        return self.pool
+
     def num_parameters(self) -> int:
         """Parameter count of the source network (most weights here are packed buffers)."""
         return self.source_parameters

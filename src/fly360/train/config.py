@@ -60,6 +60,9 @@ class TrainConfig:
     render_backend: str = "cpu"  # fly360.render backend ("torch" on a GPU)
     max_range: float = 30.0
     depth_noise: float = 0.02  # N(0, .) on the encoded depth
+    # draw that noise once per block the network max-pools (it then sees N(0, depth_noise) per input pixel);
+    # False: per rendered pixel, which a pool of 4 turns into +0.035 and 0.55 of the spread
+    depth_noise_pooled: bool = False
     randomize_dynamics: bool = True  # dt jitter, drag, wind, thrust rate/error, OU disturbance (design 4)
     # the gradient through the drone's position and velocity is scaled by grad_decay ** dt per step (design 4;
     # the paper's simulator): the horizon over which a loss credits earlier commands (0.4: halved after 0.76 s)

@@ -110,7 +110,12 @@ class Trainer:
         self.sim = SimConfig(yaw_mode=cfg.yaw_mode, randomize=cfg.randomize_dynamics, grad_decay=cfg.grad_decay)
         self.controller = PolicyController(
             self.policy,
-            RenderSettings(max_range=cfg.max_range, depth_noise=cfg.depth_noise, backend=cfg.render_backend),
+            RenderSettings(
+                max_range=cfg.max_range,
+                depth_noise=cfg.depth_noise,
+                depth_noise_pooled=cfg.depth_noise_pooled,
+                backend=cfg.render_backend,
+            ),  # fmt: skip
         )
         self.controller.checkpoint = cfg.grad_checkpoint
         self.iteration, self.elapsed = 0, 0.0
