@@ -115,7 +115,7 @@ class Trainer:
                 depth_noise=cfg.depth_noise,
                 depth_noise_pooled=cfg.depth_noise_pooled,
                 backend=cfg.render_backend,
-            ),  # fmt: skip
+            ),
         )
         self.controller.checkpoint = cfg.grad_checkpoint
         self.iteration, self.elapsed = 0, 0.0
