@@ -112,6 +112,8 @@ def test_bad_config_is_refused_with_a_hint() -> None:
         tiny(loss={"tracking_form": "lineage"})  # 12 steps
     with pytest.raises(Fly360Error, match="tracking_form 'hover-lineage' needs the whole rollout"):
         tiny(tbptt_window=4, rollout_steps=36, val_steps=36, loss={"tracking_form": "hover-lineage"})
+    with pytest.raises(Fly360Error, match="depth_noise_pooled must be true or false, got 'yes'"):
+        tiny(depth_noise_pooled="yes")  # --set depth_noise_pooled=yes (not JSON) arrives as a string
 
 
 def test_the_gradient_decay_reaches_the_trainers_simulator(tmp_path: Path) -> None:
