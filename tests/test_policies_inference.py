@@ -85,6 +85,7 @@ def test_convolutions_are_packed_for_each_thread_count_and_batch_they_meet():
     rescale_to_unit_activations(policy, *_random_sequence(policy, 3, 2, seed=4))
     fast = optimize_for_inference(policy, "float32", "float32")
     before = torch.get_num_threads()
+    built = (before, 1)  # packed when built, for a runtime's batch of one
     try:
         for threads, batch in ((2, 3), (1, 1), (1, 3), (2, 3)):
             torch.set_num_threads(threads)
@@ -94,7 +95,7 @@ def test_convolutions_are_packed_for_each_thread_count_and_batch_they_meet():
     finally:
         torch.set_num_threads(before)
     convs = [s for s in fast.stages if isinstance(s, _ConvStage)]
-    assert len(convs) >= 2 and all(set(c.packed) == {(2, 3), (1, 1), (1, 3)} for c in convs)
+    assert len(convs) >= 2 and all(set(c.packed) == {built, (2, 3), (1, 1), (1, 3)} for c in convs)
 
 
 @pytest.mark.parametrize(

@@ -122,7 +122,7 @@ class _ConvStage(nn.Module):
 
     oneDNN picks the packed weight layout for one thread count and batch size; run with another, it re-orders
     the weight on every call (measured 5-10x slower). So the weight is packed on first use for each
-    ``(torch threads, batch)`` pair it meets, and that packing is kept.
+    ``(torch threads, batch)`` pair it meets (batch 1 at build), and that packing is kept.
     """
 
     def __init__(self, conv: nn.Conv2d, relu: bool, dtype: torch.dtype, in_shape: tuple[int, int, int]) -> None:
@@ -137,6 +137,7 @@ class _ConvStage(nn.Module):
         self.attr, self.scalars = _act(relu)
         self.fused = relu
         self.packed: dict[tuple[int, int], Tensor] = {}
+        self.packed_weight(1)  # a runtime's batch of one at this thread count: its first decision packs nothing
 
     def packed_weight(self, batch: int) -> Tensor:
         """The weight packed for ``batch`` inputs at the current torch thread count (packed once per pair)."""
