@@ -143,9 +143,8 @@ class _ConvStage(nn.Module):
         """The weight packed for ``batch`` inputs at the current torch thread count (packed once per pair)."""
         key = (torch.get_num_threads(), batch)
         if key not in self.packed:
-            self.packed[key] = torch.ops.mkldnn._reorder_convolution_weight(
-                self.weight, *self.args[:3], self.args[3], [batch, *self.in_shape]
-            )
+            shape = [batch, *self.in_shape]
+            self.packed[key] = torch.ops.mkldnn._reorder_convolution_weight(self.weight, *self.args, shape)
         return self.packed[key]
 
     def forward(self, x: Tensor) -> Tensor:

@@ -190,9 +190,9 @@ def _validate(c: TrainConfig) -> None:
             raise Fly360Error(f"training option {name} must be in [0, 1], got {share!r}")
     for name in ("lr_final_ratio", "weight_decay", "grad_clip", "depth_noise"):
         require_number(getattr(c, name), f"training option {name}")
-    for name in ("grad_checkpoint", "depth_noise_pooled", "randomize_dynamics", "tensorboard"):
-        if not isinstance(getattr(c, name), bool):
-            raise Fly360Error(f"training option {name} must be true or false, got {getattr(c, name)!r}")
+    for f in fields(c):  # the switches: every option whose default is true or false
+        if isinstance(f.default, bool) and not isinstance(getattr(c, f.name), bool):
+            raise Fly360Error(f"training option {f.name} must be true or false, got {getattr(c, f.name)!r}")
     for f in fields(c):
         value = getattr(c, f.name)
         if f.name in ("episode_mix", "launch_elevation") or not (isinstance(value, tuple) and len(value) == 2):
