@@ -72,7 +72,7 @@ def world_to_heading(vec: Tensor, yaw: Tensor) -> Tensor:
     """Express world vectors ``(..., 3)`` in the gravity-aligned heading frame (yaw only)."""
     c, s = torch.cos(yaw), torch.sin(yaw)
     x = c * vec[..., 0] + s * vec[..., 1]
-    y = -s * vec[..., 0] + c * vec[..., 1]
+    y = c * vec[..., 1] - s * vec[..., 0]
     return torch.stack([x, y, vec[..., 2]], -1)
 
 

@@ -11,6 +11,21 @@ from fly360.sim.config import SimConfig
 from fly360.sim.state import DroneState, gravity_vector, realised_acceleration
 
 
+class _ScaledGradient(torch.autograd.Function):
+    """A copy of ``x`` whose gradient is multiplied by ``scale``: one op each way, where the equivalent
+    ``x.detach() + (x - x.detach()) * scale`` records four (it runs twice per simulated step)."""
+
+    @staticmethod
+    def forward(ctx, x: Tensor, scale: Tensor) -> Tensor:  # type: ignore[override]
+        ctx.save_for_backward(scale)
+        return x.clone()
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> tuple[Tensor, None]:  # type: ignore[override]
+        (scale,) = ctx.saved_tensors
+        return grad * scale, None
+
+
 def scale_grad(x: Tensor, scale: Tensor | float) -> Tensor:
     """Identity on values; the gradient flowing back through ``x`` is multiplied by ``scale``.
 
@@ -18,8 +33,7 @@ def scale_grad(x: Tensor, scale: Tensor | float) -> Tensor:
     """
     if not isinstance(scale, Tensor):
         scale = torch.as_tensor(scale, dtype=x.dtype, device=x.device)
-    scale = scale.detach()
-    return x.detach() + (x - x.detach()) * scale
+    return _ScaledGradient.apply(x, scale.detach())
 
 
 def _as_dt(dt: Tensor | float, state: DroneState) -> Tensor:

@@ -45,15 +45,8 @@ def observation(state: DroneState, goal: Tensor, max_speed: Tensor | float, radi
     """
     b = state.batch_size
     radius = torch.as_tensor(radius, dtype=state.p.dtype, device=state.p.device).expand(b)
-    return torch.cat(
-        [
-            world_to_heading(target_velocity(state, goal, max_speed), state.yaw),
-            heading_velocity(state),
-            world_to_heading(up_vector(state), state.yaw),
-            radius[:, None],
-        ],
-        -1,
-    )
+    world = torch.stack([target_velocity(state, goal, max_speed), state.v, up_vector(state)], 1)  # (B, 3, 3)
+    return torch.cat([world_to_heading(world, state.yaw[:, None]).reshape(b, 9), radius[:, None]], -1)
 
 
 def camera_pose(state: DroneState) -> tuple[Tensor, Tensor]:
