@@ -58,12 +58,19 @@ def test_hover_with_thrown_spheres_real_packets_both_ways(policy, tmp_path):
     assert sitl.stats["setpoints"] >= len(flown) and sitl.stats["rejected"] == 0
     assert sitl.stats["launches"] >= 3 and sitl.stats["frames"] >= 20
     # every command the loop logged arrived, through FLU->FRD and ENU->NED and back, as the same world velocity
-    # (up to the heading change between the telemetry the loop used and the vehicle's attitude at receipt:
-    # well under 1%; a swapped axis or sign would be off by the whole vector)
+    # once the vehicle's heading at receipt is swapped for the telemetry heading the loop rotated it with (the
+    # vehicle turns a little in between, more so on a loaded machine); a swapped axis or sign would be off by
+    # the whole vector, and the heading itself barely moves (yaw held)
     got = np.array([s["v_world"] for s in sitl.received])
+    heading = np.array([s["heading"] for s in sitl.received])
     for rec in flown:
-        sent = np.array(rec["command"]["v_world"])
-        assert np.linalg.norm(got - sent, axis=1).min() <= 0.01 * np.linalg.norm(sent) + 1e-5
+        sent, yaw_used = np.array(rec["command"]["v_world"]), rec["state"]["yaw"]
+        turn = heading - yaw_used
+        c, s = np.cos(turn), np.sin(turn)  # undo the rotation by the heading change about the vertical
+        as_sent = np.stack([c * got[:, 0] + s * got[:, 1], c * got[:, 1] - s * got[:, 0], got[:, 2]], -1)
+        best = np.linalg.norm(as_sent - sent, axis=1).argmin()
+        assert np.linalg.norm(as_sent[best] - sent) <= 1e-4 * np.linalg.norm(sent) + 1e-5
+        assert abs(math.remainder(turn[best], 2 * math.pi)) < 0.05
         assert rec["command"]["frame"] == mavutil.mavlink.MAV_FRAME_BODY_NED
     # yaw held at the take-over heading: PX4's absolute NED yaw decodes back to the same ENU heading
     yaw0 = flown[0]["yaw_cmd"]

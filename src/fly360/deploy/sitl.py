@@ -264,7 +264,7 @@ class Sitl:
         self.v_sp, self.yaw_sp, self.sp_time = v_world, yaw_sp, time.monotonic()
         self.stats["setpoints"] += 1
         self.last_setpoint = {"frame": int(msg.coordinate_frame), "v_world": v_world.tolist(), "yaw": yaw_sp,
-                              "raw": [float(x) for x in fields], "mode": self.mode}  # fmt: skip
+                              "raw": [float(x) for x in fields], "mode": self.mode, "heading": yaw_now}  # fmt: skip
         self.received.append(self.last_setpoint)
 
     # --- frames ----------------------------------------------------------------------------------------
