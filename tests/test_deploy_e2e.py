@@ -52,7 +52,9 @@ def cycles(records, status=None):
 
 
 def test_hover_with_thrown_spheres_real_packets_both_ways(policy, tmp_path):
-    counts, records, sitl = fly(policy, tmp_path, sitl_kw={"first_launch": (0.3, 0.8), "obstacle_speed": 5.0})
+    # launched at once so they arrive (8 m at 5 m/s) well inside the 3 s even when a loaded machine slows the
+    # simulation below real time
+    counts, records, sitl = fly(policy, tmp_path, sitl_kw={"first_launch": (0.0, 0.3), "obstacle_speed": 5.0})
     flown = cycles(records, "fly")
     assert len(flown) >= 20 and counts["sent"] >= len(flown)  # ~15 Hz for 3 s
     assert sitl.stats["setpoints"] >= len(flown) and sitl.stats["rejected"] == 0
@@ -83,7 +85,7 @@ def test_hover_with_thrown_spheres_real_packets_both_ways(policy, tmp_path):
     for rec in flown:
         assert np.abs(track - np.array(rec["state"]["p"])).max(axis=1).min() < 1e-5
     depth_min = [r["depth"]["min"] for r in flown]
-    assert max(depth_min) - min(depth_min) > 0.1  # the panorama changes as spheres fly by
+    assert max(depth_min) - min(depth_min) > 0.1, depth_min  # the panorama changes as spheres fly by
     assert all(set(r["latency_ms"]) >= {"perception", "decision", "control"} for r in flown)
     assert sitl.last_setpoint["v_world"] == [0.0, 0.0, 0.0]  # stop: the last thing sent is a hold
     assert plot_fly_log(tmp_path / "fly.jsonl", tmp_path / "fly.png").stat().st_size > 10_000
