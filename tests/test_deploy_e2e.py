@@ -18,6 +18,7 @@ import pytest
 import torch
 from pymavlink import mavutil
 
+from fly360.deploy.frames import world_to_heading
 from fly360.deploy.log import plot_fly_log, read_fly_log
 from fly360.deploy.loopback import hover_in_sitl
 from fly360.deploy.runtime import FlyConfig
@@ -67,9 +68,8 @@ def test_hover_with_thrown_spheres_real_packets_both_ways(policy, tmp_path):
     heading = np.array([s["heading"] for s in sitl.received])
     for rec in flown:
         sent, yaw_used = np.array(rec["command"]["v_world"]), rec["state"]["yaw"]
-        turn = heading - yaw_used
-        c, s = np.cos(turn), np.sin(turn)  # undo the rotation by the heading change about the vertical
-        as_sent = np.stack([c * got[:, 0] + s * got[:, 1], c * got[:, 1] - s * got[:, 0], got[:, 2]], -1)
+        turn = heading - yaw_used  # undo the rotation by the heading change about the vertical
+        as_sent = np.array([world_to_heading(g, t) for g, t in zip(got, turn, strict=True)])
         best = np.linalg.norm(as_sent - sent, axis=1).argmin()
         assert np.linalg.norm(as_sent[best] - sent) <= 1e-4 * np.linalg.norm(sent) + 1e-5
         assert abs(math.remainder(turn[best], 2 * math.pi)) < 0.05
