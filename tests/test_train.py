@@ -174,6 +174,16 @@ def test_cosine_schedule() -> None:
     assert all(a >= b for a, b in zip(lrs, lrs[1:], strict=False))
 
 
+def test_warmup_rises_linearly_then_follows_the_cosine_over_the_rest() -> None:
+    cfg = tiny(iterations=110, lr=1e-3, lr_final_ratio=0.01, lr_warmup=10)
+    lrs = [lr_at(cfg, i) for i in range(110)]
+    assert lrs[:10] == pytest.approx([1e-4 * (i + 1) for i in range(10)])
+    after = tiny(iterations=101, lr=1e-3, lr_final_ratio=0.01)  # the remaining 101 steps, from the peak on
+    assert lrs[9:] == pytest.approx([lr_at(after, i) for i in range(101)])
+    with pytest.raises(Fly360Error, match="lr_warmup"):
+        tiny(iterations=10, lr_warmup=10)
+
+
 # ----- losses with context (truncated BPTT) -----
 def test_loss_context_matches_brute_force() -> None:
     g = torch.Generator().manual_seed(0)

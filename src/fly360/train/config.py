@@ -44,6 +44,9 @@ class TrainConfig:
     rollout_steps: int = 600
     lr: float = 1e-3
     lr_final_ratio: float = 0.01  # cosine schedule ends at lr * ratio
+    # >0: the lr rises linearly over this many first iterations (from lr / lr_warmup), then the cosine runs over
+    # the rest (not in the paper; 0 in every preset)
+    lr_warmup: int = 0
     weight_decay: float = 0.01  # AdamW default
     grad_clip: float = 1.0  # max global gradient norm (not in the paper; differentiable-physics gradients spike)
     # >0: also keep an exponential moving average of the weights (Polyak averaging, updated after every step with
@@ -190,6 +193,10 @@ def _validate(c: TrainConfig) -> None:
             raise Fly360Error(f"training option {name} must be in [0, 1], got {share!r}")
     for name in ("lr_final_ratio", "weight_decay", "grad_clip", "depth_noise"):
         require_number(getattr(c, name), f"training option {name}")
+    if not isinstance(c.lr_warmup, int) or not 0 <= c.lr_warmup < max(1, c.iterations):
+        raise Fly360Error(
+            f"training option lr_warmup must be a whole number of iterations in [0, iterations), got {c.lr_warmup!r}"
+        )
     for f in fields(c):  # the switches: every option whose default is true or false
         if isinstance(f.default, bool) and not isinstance(getattr(c, f.name), bool):
             raise Fly360Error(f"training option {f.name} must be true or false, got {getattr(c, f.name)!r}")

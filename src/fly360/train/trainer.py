@@ -46,8 +46,12 @@ RESUMABLE_CHANGES = ("device", "threads", "checkpoint_minutes", "tensorboard", "
 
 
 def lr_at(cfg: TrainConfig, iteration: int) -> float:
-    """Cosine schedule from ``lr`` at iteration 0 to ``lr * lr_final_ratio`` at the last iteration."""
-    frac = iteration / max(1, cfg.iterations - 1)
+    """Cosine schedule from ``lr`` to ``lr * lr_final_ratio`` at the last iteration; with ``lr_warmup = W`` it
+    starts at iteration ``W - 1`` after a linear rise ``lr (i + 1) / W`` over the first ``W`` iterations."""
+    w = cfg.lr_warmup
+    if iteration < w:
+        return cfg.lr * (iteration + 1) / w
+    frac = (iteration - max(0, w - 1)) / max(1, cfg.iterations - max(1, w))
     lo = cfg.lr * cfg.lr_final_ratio
     return lo + (cfg.lr - lo) * 0.5 * (1.0 + math.cos(math.pi * min(frac, 1.0)))
 
