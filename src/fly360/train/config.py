@@ -45,7 +45,8 @@ class TrainConfig:
     lr: float = 1e-3
     lr_final_ratio: float = 0.01  # cosine schedule ends at lr * ratio
     # >0: the lr rises linearly over this many first iterations (from lr / lr_warmup), then the cosine runs over
-    # the rest (not in the paper; 0 in every preset)
+    # the rest (not in the paper; 0 in every preset: 50 on two quick seeds changed nothing measurable,
+    # docs/training.md, thirty-first session)
     lr_warmup: int = 0
     weight_decay: float = 0.01  # AdamW default
     grad_clip: float = 1.0  # max global gradient norm (not in the paper; differentiable-physics gradients spike)
