@@ -180,8 +180,9 @@ def test_warmup_rises_linearly_then_follows_the_cosine_over_the_rest() -> None:
     assert lrs[:10] == pytest.approx([1e-4 * (i + 1) for i in range(10)])
     after = tiny(iterations=101, lr=1e-3, lr_final_ratio=0.01)  # the remaining 101 steps, from the peak on
     assert lrs[9:] == pytest.approx([lr_at(after, i) for i in range(101)])
-    with pytest.raises(Fly360Error, match="lr_warmup"):
-        tiny(iterations=10, lr_warmup=10)
+    for bad in (10, 2.5, True, -1):
+        with pytest.raises(Fly360Error, match="lr_warmup"):
+            tiny(iterations=10, lr_warmup=bad)
 
 
 # ----- losses with context (truncated BPTT) -----

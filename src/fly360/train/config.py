@@ -194,7 +194,8 @@ def _validate(c: TrainConfig) -> None:
             raise Fly360Error(f"training option {name} must be in [0, 1], got {share!r}")
     for name in ("lr_final_ratio", "weight_decay", "grad_clip", "depth_noise"):
         require_number(getattr(c, name), f"training option {name}")
-    if not isinstance(c.lr_warmup, int) or not 0 <= c.lr_warmup < max(1, c.iterations):
+    warmup = c.lr_warmup
+    if isinstance(warmup, bool) or not isinstance(warmup, int) or not 0 <= warmup < max(1, c.iterations):
         raise Fly360Error(
             f"training option lr_warmup must be a whole number of iterations in [0, iterations), got {c.lr_warmup!r}"
         )
