@@ -177,7 +177,7 @@ def _validate(c: TrainConfig) -> None:
         raise Fly360Error(f"training option init_from must be a checkpoint directory, got {c.init_from!r}")
     for name in ("iterations", "batch_size", "rollout_steps", "val_batch", "val_steps"):
         require_number(getattr(c, name), f"training option {name}", positive=True, integer=True)
-    for name in ("tbptt_window", "val_every", "threads", "val_launch_count", "seed"):
+    for name in ("tbptt_window", "val_every", "threads", "val_launch_count", "seed", "lr_warmup"):
         require_number(getattr(c, name), f"training option {name}", integer=True)
     for name in ("lr", "max_range", "val_launch_speed", "val_launch_radius", "drone_radius", "checkpoint_minutes"):
         require_number(getattr(c, name), f"training option {name}", positive=True)
@@ -194,10 +194,9 @@ def _validate(c: TrainConfig) -> None:
             raise Fly360Error(f"training option {name} must be in [0, 1], got {share!r}")
     for name in ("lr_final_ratio", "weight_decay", "grad_clip", "depth_noise"):
         require_number(getattr(c, name), f"training option {name}")
-    warmup = c.lr_warmup
-    if isinstance(warmup, bool) or not isinstance(warmup, int) or not 0 <= warmup < max(1, c.iterations):
+    if c.lr_warmup >= c.iterations:
         raise Fly360Error(
-            f"training option lr_warmup must be a whole number of iterations in [0, iterations), got {c.lr_warmup!r}"
+            f"training option lr_warmup ({c.lr_warmup}) must be shorter than the run ({c.iterations} iterations)"
         )
     for f in fields(c):  # the switches: every option whose default is true or false
         if isinstance(f.default, bool) and not isinstance(getattr(c, f.name), bool):

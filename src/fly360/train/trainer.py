@@ -48,10 +48,10 @@ RESUMABLE_CHANGES = ("device", "threads", "checkpoint_minutes", "tensorboard", "
 def lr_at(cfg: TrainConfig, iteration: int) -> float:
     """Cosine schedule from ``lr`` to ``lr * lr_final_ratio`` at the last iteration; with ``lr_warmup = W`` it
     starts at iteration ``W - 1`` after a linear rise ``lr (i + 1) / W`` over the first ``W`` iterations."""
-    w = cfg.lr_warmup
-    if iteration < w:
-        return cfg.lr * (iteration + 1) / w
-    frac = (iteration - max(0, w - 1)) / max(1, cfg.iterations - max(1, w))
+    if iteration < cfg.lr_warmup:
+        return cfg.lr * (iteration + 1) / cfg.lr_warmup
+    peak = max(0, cfg.lr_warmup - 1)  # the iteration the cosine starts from
+    frac = (iteration - peak) / max(1, cfg.iterations - 1 - peak)
     lo = cfg.lr * cfg.lr_final_ratio
     return lo + (cfg.lr - lo) * 0.5 * (1.0 + math.cos(math.pi * min(frac, 1.0)))
 
