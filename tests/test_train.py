@@ -14,6 +14,7 @@ import pytest
 import torch
 from safetensors.torch import load_file, save_file
 
+import fly360.train.trainer as trainer_mod
 from fly360.cli import main
 from fly360.control import PolicyController, RenderSettings, Situation
 from fly360.errors import Fly360Error
@@ -598,6 +599,29 @@ def test_init_from_starts_from_a_shipped_policy_and_refuses_another_network(tmp_
         Trainer(other, tmp_path / "other")
     with pytest.raises(Fly360Error, match="not a directory"):
         Trainer(tiny(init_from=str(tmp_path / "nowhere")), tmp_path / "nowhere-run")
+
+
+def test_init_seed_sets_the_initial_weights_and_leaves_the_episodes_to_the_run_seed(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    swapped = Trainer(tiny(seed=0, init_seed=1), tmp_path / "swapped")
+    seed0, seed1 = (Trainer(tiny(seed=s), tmp_path / f"seed{s}") for s in (0, 1))
+    for name, p in seed1.policy.state_dict().items():
+        assert torch.equal(swapped.policy.state_dict()[name], p), name
+    assert any(not torch.equal(a, b) for a, b in zip(seed0.policy.parameters(), seed1.policy.parameters(), strict=True))
+    world_seeds = []
+    draw = trainer_mod.sample_episodes
+
+    def recording(cfg, rng, seeds, **kw):
+        world_seeds.append(seeds)
+        return draw(cfg, rng, seeds, **kw)
+
+    monkeypatch.setattr(trainer_mod, "sample_episodes", recording)
+    for tr in (swapped, seed0, seed1):
+        tr.train_iteration()
+    assert world_seeds[0] == world_seeds[1] != world_seeds[2]
+    with pytest.raises(Fly360Error, match="init_seed must be a non-negative integer, got 0.5"):
+        tiny(init_seed=0.5)
 
 
 def test_weight_average_is_the_moving_average_resumes_exactly_and_is_what_ships(tmp_path: Path) -> None:

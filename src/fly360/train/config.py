@@ -37,6 +37,9 @@ class TrainConfig:
     init_from: str | None = None
     yaw: str = "fixed-random"  # "fixed-random": psi ~ U[-pi, pi) held; "free": heading turns toward the goal
     seed: int = 0
+    # the network's initial weights from this seed instead of ``seed`` (which then draws only the episodes, dt and
+    # noise): separates what a run's seed does through its initialisation from what it does through its data
+    init_seed: int | None = None
     preset: str = "custom"
     # --- optimisation (paper) ---
     iterations: int = 7500  # gradient steps (the paper: 5-10k)
@@ -179,6 +182,8 @@ def _validate(c: TrainConfig) -> None:
         require_number(getattr(c, name), f"training option {name}", positive=True, integer=True)
     for name in ("tbptt_window", "val_every", "threads", "val_launch_count", "seed", "lr_warmup"):
         require_number(getattr(c, name), f"training option {name}", integer=True)
+    if c.init_seed is not None:  # null: the run seed
+        require_number(c.init_seed, "training option init_seed", integer=True)
     for name in ("lr", "max_range", "val_launch_speed", "val_launch_radius", "drone_radius", "checkpoint_minutes"):
         require_number(getattr(c, name), f"training option {name}", positive=True)
     if not (isinstance(c.ema_decay, int | float) and 0.0 <= c.ema_decay < 1.0):

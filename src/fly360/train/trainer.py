@@ -100,7 +100,8 @@ class Trainer:
         self.device = torch.device(cfg.device, self.rank % max(1, torch.cuda.device_count())) \
             if cfg.device == "cuda" else torch.device("cpu")  # fmt: skip
         self._check_run_dir(resume)
-        torch.manual_seed(_seed(cfg.seed, 0, 2**20))  # network init: identical on every rank
+        init_seed = cfg.seed if cfg.init_seed is None else cfg.init_seed
+        torch.manual_seed(_seed(init_seed, 0, 2**20))  # network init: identical on every rank
         self.policy = build_policy(cfg)
         if cfg.init_from is not None and not resume:  # a resumed run loads its own checkpoint below
             fix = "pick a checkpoint of the same network or change --method / policy_overrides to match it"
