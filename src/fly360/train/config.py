@@ -38,7 +38,8 @@ class TrainConfig:
     yaw: str = "fixed-random"  # "fixed-random": psi ~ U[-pi, pi) held; "free": heading turns toward the goal
     seed: int = 0
     # the network's initial weights from this seed instead of ``seed`` (which then draws only the episodes, dt and
-    # noise): separates what a run's seed does through its initialisation from what it does through its data
+    # noise; unset in every preset). Swapped between the quick preset's seeds 0 and 1, the scores followed the
+    # episodes, not the weights (docs/training.md, thirty-second session)
     init_seed: int | None = None
     preset: str = "custom"
     # --- optimisation (paper) ---
