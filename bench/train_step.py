@@ -1,12 +1,16 @@
 """Training-iteration throughput and where the time goes, for the ``quick`` and ``paper`` presets on CPU.
 
 Prints iterations/s, drone-steps/s (episodes x control steps per second) and the share of an iteration
-spent in each part: episode sampling (world generation), rendering, the rest of the simulation + losses,
-the network's forward and backward passes, and the optimiser. The design target is simulation +
-rendering + losses under 15% of an iteration. Also measures the autograd memory a rollout keeps per
-drone-step (bytes saved for backward), with and without gradient checkpointing, and extrapolates it to
-the paper's batch of 64 x 600 steps, and the ``quick`` network's forward + backward with SphereConv
-sampled by gathers (the GPU path) against the CPU path's CSR product, interleaved.
+spent in each part: episode sampling (world generation), rendering, depth encoding (with the per-pixel
+depth noise), the rest of the simulation + losses, the network's forward and backward passes, and the
+optimiser. The design target is simulation + rendering + losses under 15% of an iteration. Also printed:
+the share the policy's input alone takes (worlds, rendering and encoding: what is left if the rest of the
+simulation cost nothing), a floor under the first figure for the preset's image size and noise.
+
+Also measures the autograd memory a rollout keeps per drone-step (bytes saved for backward), with and
+without gradient checkpointing, and extrapolates it to the paper's batch of 64 x 600 steps, and the
+``quick`` network's forward + backward with SphereConv sampled by gathers (the GPU path) against the CPU
+path's CSR product, interleaved.
 
 The paper preset is run with a smaller batch and shorter rollouts on CPU (``--paper-batch``,
 ``--paper-steps``; per-drone-step figures do not depend much on either), and without gradient
@@ -34,7 +38,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+import fly360.control as control_mod
 import fly360.train.trainer as trainer_mod
+from fly360.policies import encode_depth
 from fly360.train.config import preset
 from fly360.train.episodes import sample_episodes, to_device
 from fly360.train.rollout import run_rollout
@@ -80,6 +86,7 @@ def measure(name: str, iterations: int, device: str = "cpu", **changes) -> dict:
         tr.policy.forward = timers.wrap("network_forward", tr.policy.forward, skip_in_backward=True)
         tr.optimizer.step = timers.wrap("optimizer", tr.optimizer.step)
         trainer_mod.sample_episodes = timers.wrap("episodes", sample_episodes)
+        control_mod.encode_depth = timers.wrap("encode_depth", encode_depth)
         original_backward = torch.Tensor.backward
 
         def backward(self, *a, **k):
@@ -106,16 +113,19 @@ def measure(name: str, iterations: int, device: str = "cpu", **changes) -> dict:
         finally:
             torch.Tensor.backward = original_backward
             trainer_mod.sample_episodes = sample_episodes
+            control_mod.encode_depth = encode_depth
     parts = dict(timers.total)
     parts["sim_and_losses"] = wall - sum(parts.values())
     shares = {k: round(v / wall, 4) for k, v in sorted(parts.items())}
-    overhead = shares["episodes"] + shares["render"] + shares["sim_and_losses"]
+    inputs = shares["episodes"] + shares["render"] + shares["encode_depth"]
+    overhead = inputs + shares["sim_and_losses"]
     return {
         "preset": name, "device": device, "batch": cfg.batch_size, "rollout_steps": cfg.rollout_steps,
         "policy": cfg.policy_overrides or "paper (64x128, hidden 256)", "iterations": iterations,
         "iterations_per_s": round(iterations / wall, 4),
         "drone_steps_per_s": round(iterations * cfg.batch_size * cfg.rollout_steps / wall, 1),
         "shares": shares, "sim_render_loss_share": round(overhead, 4),
+        "input_only_share": round(inputs / (1.0 - shares["sim_and_losses"]), 4),
     }  # fmt: skip
 
 
@@ -231,8 +241,8 @@ def main() -> None:
                            rollout_steps=args.paper_steps))  # fmt: skip
     for r in results:
         print(f"{r['preset']:6s} B={r['batch']:3d} T={r['rollout_steps']:4d}: {r['iterations_per_s']:.3f} it/s, "
-              f"{r['drone_steps_per_s']:.0f} drone-steps/s, sim+render+losses {100 * r['sim_render_loss_share']:.1f}%"
-              f"  {r['shares']}")  # fmt: skip
+              f"{r['drone_steps_per_s']:.0f} drone-steps/s, sim+render+losses {100 * r['sim_render_loss_share']:.1f}% "
+              f"(input alone, the rest free: {100 * r['input_only_share']:.1f}%)  {r['shares']}")  # fmt: skip
     full = saved_bytes_per_drone_step(False)
     ckpt = saved_bytes_per_drone_step(True)
     drone_steps = 64 * 600

@@ -478,3 +478,20 @@ def test_train_step_bench_times_both_sphereconv_paths_and_restores_the_csr_one()
     paths = _load_bench_script("train_step").sphereconv_paths(repeats=1, steps=2)
     assert sphereconv._use_sparse is before
     assert set(paths["ms_per_step"]) == {"gather", "csr"} and paths["csr_speedup"] > 0
+
+
+def test_train_step_bench_splits_an_iteration_into_parts_that_add_up_and_restores_what_it_timed():
+    import fly360.control as control
+    import fly360.train.trainer as trainer
+
+    encode, sample = control.encode_depth, trainer.sample_episodes
+    r = _load_bench_script("train_step").measure("tiny", 1)
+    assert control.encode_depth is encode and trainer.sample_episodes is sample
+    shares = r["shares"]
+    assert {"episodes", "render", "encode_depth", "network_forward", "network_backward", "sim_and_losses"} <= set(shares)
+    assert all(v > 0 for k, v in shares.items() if k != "optimizer")
+    assert sum(shares.values()) == pytest.approx(1.0, abs=1e-3)
+    inputs = shares["episodes"] + shares["render"] + shares["encode_depth"]
+    assert r["sim_render_loss_share"] == pytest.approx(inputs + shares["sim_and_losses"], abs=1e-3)
+    assert r["input_only_share"] == pytest.approx(inputs / (1 - shares["sim_and_losses"]), abs=1e-3)
+    assert inputs < r["input_only_share"] < r["sim_render_loss_share"]
