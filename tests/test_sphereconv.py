@@ -155,6 +155,7 @@ def test_sparse_path_equals_gather_path_in_value_and_gradients():
     grads = []
     for forward in (sc._forward_gather, sc._forward_sparse):
         y = forward(x)
+        assert y.is_contiguous()  # NCHW from both: a channels-last output makes the next conv reorder its weights
         (y * upstream).sum().backward()
         grads.append((y.detach(), x.grad, sc.weight.grad, sc.bias.grad))
         x.grad = sc.weight.grad = sc.bias.grad = None

@@ -186,7 +186,9 @@ class SphereConv2d(nn.Module):
         taps = taps.reshape(ho * wo, kk, b, ch).permute(2, 0, 1, 3).reshape(b * ho * wo, kk * ch)
         w = self.weight.permute(0, 2, 3, 1).reshape(self.out_ch, kk * ch)
         y = taps @ w.t() if self.bias is None else torch.addmm(self.bias, taps, w.t())
-        return y.reshape(b, ho, wo, self.out_ch).permute(0, 3, 1, 2)
+        # NCHW, as the gather path returns: a channels-last view here makes every planar conv after it reorder its
+        # weights on each call (once forward, twice backward), about 5% of a quick training iteration
+        return y.reshape(b, ho, wo, self.out_ch).permute(0, 3, 1, 2).contiguous()
 
     def extra_repr(self) -> str:
         return (
