@@ -488,7 +488,8 @@ def test_train_step_bench_splits_an_iteration_into_parts_that_add_up_and_restore
     r = _load_bench_script("train_step").measure("tiny", 1)
     assert control.encode_depth is encode and trainer.sample_episodes is sample
     shares = r["shares"]
-    assert {"episodes", "render", "encode_depth", "network_forward", "network_backward", "sim_and_losses"} <= set(shares)
+    parts = {"episodes", "render", "encode_depth", "network_forward", "network_backward", "sim_and_losses"}
+    assert parts <= set(shares)
     assert all(v > 0 for k, v in shares.items() if k != "optimizer")
     assert sum(shares.values()) == pytest.approx(1.0, abs=1e-3)
     inputs = shares["episodes"] + shares["render"] + shares["encode_depth"]
