@@ -141,6 +141,27 @@ def test_pooled_depth_noise_reaches_the_network_one_draw_per_pooled_block(tmp_pa
     assert constant == pooled and 0.01 < float(noise.std()) < 0.03
 
 
+def test_the_controllers_depth_noise_follows_the_generator_it_is_handed(tmp_path: Path) -> None:
+    """The trainer hands the controller a fresh generator every iteration: the noise's bank is drawn again
+    from it, so one seed gives one noise (resume) and another seed other noise."""
+    cfg = tiny(policy_overrides={"height": 16, "width": 32, "hidden": 32, "pool": 2})
+    ctl = Trainer(cfg, tmp_path / "run").controller
+    ep = sample_episodes(cfg, np.random.default_rng(5), [21], kinds=[HOVER], max_steps=2)
+    seen = []
+    forward = ctl.policy.forward
+    ctl.policy.forward = lambda x, *a: (seen.append(x), forward(x, *a))[1]
+
+    def noise(seed: int) -> torch.Tensor:
+        ctl.generator = torch.Generator().manual_seed(seed)
+        ctl.reset(1)
+        ctl.act(Situation(reset(ep.start, SimConfig()), ep.scenes, ep.goal, ep.max_speed, ep.margin))
+        return seen[-1] - encode_depth(ctl.last_depth)
+
+    first = noise(0)
+    assert 0.01 < float(first.std()) < 0.03
+    assert torch.equal(noise(0), first) and not torch.allclose(noise(1), first)
+
+
 def test_loss_weights_are_set_one_by_one_over_the_preset() -> None:
     assert preset("paper").loss == LossWeights()  # the paper's objective
     assert preset("quick").loss == LossWeights(tracking_form="lineage")  # with the lineage script's window

@@ -16,6 +16,7 @@ from torch import Tensor
 
 from fly360.geometry import world_to_heading
 from fly360.policies import Policy, State, encode_depth
+from fly360.policies.base import NormalBank
 from fly360.render import render
 from fly360.scene.distance import nearest_obstacle
 from fly360.scene.primitives import SceneBatch
@@ -64,7 +65,8 @@ class PolicyController:
         self.policy = policy
         self.settings = settings or RenderSettings()
         self.rig = policy.spec.make_rig()
-        self.generator = generator
+        self.generator = generator  # the depth noise's; the trainer sets a fresh one per iteration
+        self._normals: NormalBank | None = None  # the noise's bank, drawn from ``generator``
         self.hidden: State | None = None
         self.last_depth: Tensor | None = None  # (B, V, H, W) metres, for logging and videos
         self.checkpoint = False  # training: recompute the network's activations in backward (saves memory)
@@ -99,6 +101,14 @@ class PolicyController:
         b, v, h, w, _ = out.rgb.shape
         return out.rgb.permute(0, 1, 4, 2, 3).reshape(b, 3 * v, h, w)
 
+    def _noise_source(self) -> NormalBank | None:
+        """A bank of normals drawn from the current ``generator`` (a new bank whenever it is replaced)."""
+        if self.generator is None:
+            return None
+        if self._normals is None or self._normals.generator is not self.generator:
+            self._normals = NormalBank(self.generator)
+        return self._normals
+
     def act(self, situation: Situation, depth: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """One decision; ``depth`` (metres) may come from another source (perception backend, real camera).
         For an RGB-input policy ``depth`` is the ``(B, 3, H, W)`` colour image instead (fed as it is)."""
@@ -111,7 +121,7 @@ class PolicyController:
         else:
             self.last_depth = depth.detach()
             block = self.policy.input_pool if self.settings.depth_noise_pooled else 1
-            x = encode_depth(depth.to(p.device, p.dtype), self.settings.depth_noise, self.generator, block)
+            x = encode_depth(depth.to(p.device, p.dtype), self.settings.depth_noise, self._noise_source(), block)
         obs = situation.observation().to(p.device, p.dtype)
         if self.checkpoint and torch.is_grad_enabled():
             from torch.utils.checkpoint import checkpoint

@@ -20,7 +20,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from fly360.errors import Fly360Error
-from fly360.policies.base import ACTION_DIM, OBS_DIM, InputSpec, Policy, State
+from fly360.policies.base import ACTION_DIM, OBS_DIM, BlockMax, InputSpec, Policy, State
 from fly360.policies.sphereconv import SphereConv2d
 
 Padding = Literal["sphere", "zeros", "none"]
@@ -88,7 +88,7 @@ class ConvGRUPolicy(Policy):
             self.state_names = ("h", "past", "frames")
         # max of the encoded 3/d = nearest obstacle per block; kept outside ``encoder`` so weight names do not
         # depend on the pooling
-        self.pool = nn.MaxPool2d(pool) if pool > 1 else nn.Identity()
+        self.pool = BlockMax(pool) if pool > 1 else nn.Identity()
         mods: list[nn.Module] = []
         ch, h, w = spec.channels * (2 if motion_lag else 1), spec.height // pool, spec.width // pool
         self.input_shape = (ch, h, w)  # what the encoder takes
@@ -123,7 +123,7 @@ class ConvGRUPolicy(Policy):
 
     @property
     def input_pool(self) -> int:
-        return self.pool.kernel_size if isinstance(self.pool, nn.MaxPool2d) else 1
+        return self.pool.kernel_size if isinstance(self.pool, BlockMax) else 1
 
     def state_shapes(self) -> tuple[tuple[int, ...], ...]:
         if not self.motion_lag:

@@ -33,7 +33,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from fly360.errors import Fly360Error
-from fly360.policies.base import Policy, State
+from fly360.policies.base import Policy, State, block_max
 from fly360.policies.convgru import NEG_SLOPE, ConvGRUPolicy, SphericalPad, motion_input
 from fly360.policies.sphereconv import SphereConv2d, _csr_matrix
 
@@ -212,7 +212,7 @@ class InferencePolicy(Policy):
         self.conv_dtype, self.proj_dtype = conv_dtype, proj_dtype
         self.source_parameters = source.num_parameters()
         dtype = getattr(torch, conv_dtype)
-        self.pool = source.pool.kernel_size if isinstance(source.pool, nn.MaxPool2d) else 1
+        self.pool = source.input_pool
         self.motion_lag, self.source_state_shapes = source.motion_lag, source.state_shapes()
         ch, h, w = source.input_shape
         stages: list[nn.Module] = []
@@ -258,8 +258,7 @@ class InferencePolicy(Policy):
         """Encoder feature map, NHWC ``(B, H, W, C)`` in the conv dtype, and the updated frame history
         (``history``: the state after ``h``; for tests and profiling)."""
         x = depth.float()
-        if self.pool > 1:
-            x = F.max_pool2d(x, self.pool)
+        x = block_max(x, self.pool)
         x, history = motion_input(x, tuple(t.float() for t in history), self.motion_lag)
         return self.stages(x.permute(0, 2, 3, 1).contiguous()), history
 
