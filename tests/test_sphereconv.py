@@ -147,11 +147,12 @@ def test_gradients_flow_to_input_and_weights():
     assert (x.grad.abs().sum(dim=(0, 1)) > 0).all()  # every input pixel reaches the output
 
 
-def test_sparse_path_equals_gather_path_in_value_and_gradients():
+@pytest.mark.parametrize("batch, stride", [(4, 2), (1, 2), (3, 1)])
+def test_sparse_path_equals_gather_path_in_value_and_gradients(batch, stride):
     torch.manual_seed(3)
-    sc = SphereConv2d(3, 6, 3, 2, height=16, width=32)
-    x = torch.randn(4, 3, 16, 32, requires_grad=True)
-    upstream = torch.randn(4, 6, 8, 16)
+    sc = SphereConv2d(3, 6, 3, stride, height=16, width=32)
+    x = torch.randn(batch, 3, 16, 32, requires_grad=True)
+    upstream = torch.randn(batch, 6, 16 // stride, 32 // stride)
     grads = []
     for forward in (sc._forward_gather, sc._forward_sparse):
         y = forward(x)
@@ -159,19 +160,20 @@ def test_sparse_path_equals_gather_path_in_value_and_gradients():
         (y * upstream).sum().backward()
         grads.append((y.detach(), x.grad, sc.weight.grad, sc.bias.grad))
         x.grad = sc.weight.grad = sc.bias.grad = None
-    for ref, fast in zip(*grads, strict=True):
-        assert torch.allclose(ref, fast, atol=1e-5)
+    for ref, fast in zip(*grads, strict=True):  # float32 sums in another order: relative to the largest value
+        assert torch.allclose(ref, fast, rtol=1e-5, atol=1e-5 * float(ref.abs().max()))
     with torch.inference_mode():
         assert torch.allclose(sc(x), grads[0][0], atol=1e-5)
 
 
 def test_cpu_float32_uses_the_sparse_path_and_the_rest_the_gather_path():
     sc = SphereConv2d(1, 2, 3, 2, height=16, width=32)
-    sc(torch.randn(1, 1, 16, 32, requires_grad=True))
-    assert sc._csr is not None  # training on CPU takes the CSR product
+    for b in (1, 2, 3, 4, 5, 2):
+        sc(torch.randn(b, 1, 16, 32, requires_grad=True))
+    assert list(sc._csr_by_batch) == [2, 3, 4, 5]  # training on CPU takes the CSR product; last 4 sizes kept
     sc64 = SphereConv2d(1, 2, 3, 2, height=16, width=32).double()
     sc64(torch.randn(1, 1, 16, 32, dtype=torch.float64))
-    assert sc64._csr is None
+    assert not sc64._csr_by_batch
 
 
 def test_bad_input_is_refused():

@@ -35,7 +35,7 @@ from torch import Tensor, nn
 from fly360.errors import Fly360Error
 from fly360.policies.base import Policy, State, block_max
 from fly360.policies.convgru import NEG_SLOPE, ConvGRUPolicy, SphericalPad, motion_input
-from fly360.policies.sphereconv import SphereConv2d, _csr_matrix
+from fly360.policies.sphereconv import SphereConv2d, _csr_matrix, _int32_csr
 
 ConvDtype = Literal["float32", "bfloat16"]
 ProjDtype = Literal["float32", "float16", "bfloat16", "int8"]
@@ -74,9 +74,7 @@ class _SphereStage(nn.Module):
         self.register_buffer("index", index, persistent=False)
         self.register_buffer("offsets", torch.arange(0, index.numel(), 4, dtype=torch.int32), persistent=False)
         self.register_buffer("taps_w", conv.weights[:, order].t().reshape(-1).float(), persistent=False)
-        csr = _csr_matrix(conv.index, conv.weights, self.hw, conv.out_size, conv.kernel_size)
-        # int32 indices: MKL's sparse kernels would otherwise convert the int64 ones on every call
-        csr = torch.sparse_csr_tensor(csr.crow_indices().int(), csr.col_indices().int(), csr.values(), csr.shape)
+        csr = _int32_csr(_csr_matrix(conv.index, conv.weights, self.hw, conv.out_size, conv.kernel_size))
         self.register_buffer("csr", csr, persistent=False)
         # a k*k*C_in-long dot product (9 for the first layer) gains nothing from bf16, and the cast costs more
         dtype = dtype if self.kk * conv.in_ch >= 64 else torch.float32

@@ -114,6 +114,44 @@ def _csr_matrix(index: Tensor, weights: Tensor, n_in: int, out_size: tuple[int, 
         return coo.to_sparse_csr()
 
 
+_CSR_BATCH_SIZES_KEPT = 4
+
+
+def _int32_csr(m: Tensor) -> Tensor:
+    return torch.sparse_csr_tensor(
+        m.crow_indices().int(), m.col_indices().int(), m.values(), m.shape, check_invariants=False
+    )
+
+
+def _block_diagonal(single: Tensor, batch: int) -> tuple[Tensor, Tensor]:
+    """``batch`` copies of the CSR matrix ``single`` along the diagonal, and the transpose of that, both CSR."""
+    crow, col, val = single.crow_indices(), single.col_indices(), single.values()
+    (rows, cols), nnz = single.shape, val.numel()
+    k = torch.arange(batch)
+    crow_b = torch.cat([(crow[:-1][None] + k[:, None] * nnz).reshape(-1), torch.tensor([batch * nnz])])
+    col_b = (col[None] + k[:, None] * cols).reshape(-1)
+    shape = (batch * rows, batch * cols)
+    matrix = torch.sparse_csr_tensor(crow_b, col_b, val.repeat(batch), shape, check_invariants=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # "sparse CSR support is in beta"
+        transposed = matrix.t().to_sparse_csr()
+    return _int32_csr(matrix), _int32_csr(transposed)
+
+
+class _CsrProduct(torch.autograd.Function):
+    """``matrix @ dense`` for a constant CSR ``matrix``, whose backward uses the given transpose instead of
+    transposing the matrix again on every call (what autograd does for ``torch.sparse.mm``)."""
+
+    @staticmethod
+    def forward(ctx, dense: Tensor, matrix: Tensor, transposed: Tensor) -> Tensor:
+        ctx.transposed = transposed
+        return torch.sparse.mm(matrix, dense)
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> tuple[Tensor, None, None]:
+        return torch.sparse.mm(ctx.transposed, grad.contiguous()), None, None
+
+
 class SphereConv2d(nn.Module):
     """Spherical ``k x k`` convolution on ERP feature maps ``(B, C, H, W) -> (B, out_ch, H/stride, W/stride)``.
 
@@ -140,7 +178,7 @@ class SphereConv2d(nn.Module):
         conv = nn.Conv2d(in_ch, out_ch, kernel_size, bias=bias)  # default init as for nn.Conv2d
         self.weight = conv.weight
         self.bias = conv.bias
-        self._csr: Tensor | None = None  # built on the first float32 CPU call
+        self._csr_by_batch: dict[int, tuple[Tensor, Tensor]] = {}  # built on the first float32 CPU calls
 
     @property
     def out_size(self) -> tuple[int, int]:
@@ -173,22 +211,35 @@ class SphereConv2d(nn.Module):
     def _forward_sparse(self, x: Tensor) -> Tensor:
         """CPU fast path: the same sampling as one CSR matrix product, then one GEMM.
 
-        Rows of the matrix are ordered (out row, out col, tap row, tap col), so for each output pixel the
-        k*k*C samples are contiguous and the conv becomes ``(B Ho Wo, k k C) @ (k k C, out)``.
+        The matrix is block-diagonal over the batch (:meth:`_batch_csr`) and multiplies the channels-last input
+        ``(B H W, C)``. Its rows are ordered (sample, out row, out col, tap row, tap col), so the product is
+        already the GEMM's ``(B Ho Wo, k k C)`` operand: no reordering of the k*k times larger tap tensor, whose
+        copies (and the sparse transpose autograd made in every backward pass) were 40% of these layers' time
+        in the ``quick`` network.
         """
         self._check(x)
         b, ch = x.shape[0], x.shape[1]
-        if self._csr is None:
-            self._csr = _csr_matrix(self.index, self.weights, self.height * self.width, self.out_size, self.kernel_size)
         ho, wo = self.out_size
         kk = self.kernel_size**2
-        taps = torch.sparse.mm(self._csr, x.reshape(b * ch, -1).t())  # (Ho Wo kk, B C); float32 (_use_sparse)
-        taps = taps.reshape(ho * wo, kk, b, ch).permute(2, 0, 1, 3).reshape(b * ho * wo, kk * ch)
+        matrix, transposed = self._batch_csr(b)
+        pixels = x.permute(0, 2, 3, 1).reshape(b * self.height * self.width, ch)  # a view for one channel
+        taps = _CsrProduct.apply(pixels, matrix, transposed).view(b * ho * wo, kk * ch)  # float32 (_use_sparse)
         w = self.weight.permute(0, 2, 3, 1).reshape(self.out_ch, kk * ch)
         y = taps @ w.t() if self.bias is None else torch.addmm(self.bias, taps, w.t())
         # NCHW, as the gather path returns: a channels-last view here makes every planar conv after it reorder its
         # weights on each call (once forward, twice backward), about 5% of a quick training iteration
         return y.reshape(b, ho, wo, self.out_ch).permute(0, 3, 1, 2).contiguous()
+
+    def _batch_csr(self, batch: int) -> tuple[Tensor, Tensor]:
+        """The sampling matrix repeated ``batch`` times along the diagonal, and its transpose (for backward), with
+        int32 indices (MKL's kernels would convert int64 ones on every call). Kept for the last few batch sizes:
+        the ``paper`` network's first layer at batch 32 holds 2.4M entries each way (about 20 MB)."""
+        if batch not in self._csr_by_batch:
+            if len(self._csr_by_batch) >= _CSR_BATCH_SIZES_KEPT:
+                self._csr_by_batch.pop(next(iter(self._csr_by_batch)))
+            single = _csr_matrix(self.index, self.weights, self.height * self.width, self.out_size, self.kernel_size)
+            self._csr_by_batch[batch] = _block_diagonal(single, batch)
+        return self._csr_by_batch[batch]
 
     def extra_repr(self) -> str:
         return (
