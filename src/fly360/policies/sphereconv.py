@@ -12,7 +12,7 @@ an ordinary ``k x k`` patch, so the layer is ``gather -> conv(k, stride=k)`` wit
 The sampling is a fixed sparse linear map, precomputed once as 4 gather indices and 4 bilinear weights per
 tap (buffers). GPUs and ONNX export use it as Gather/Mul/Add (no grid_sample, any opset >= 11); float32 on
 CPU, training included, uses the same table as one CSR matrix product followed by a single GEMM: about 3x
-faster at batch 1, and the ``quick`` training network's forward and backward step 1.10x faster at batch 16
+faster at batch 1, and the ``quick`` training network's forward and backward step 1.14-1.16x faster at batch 16
 (``bench/train_step.py``). The tests check that both paths agree, gradients included.
 
 Unlike the official release (whose grid was reshaped without a permute, so windows mixed strips 120 degrees
@@ -213,9 +213,9 @@ class SphereConv2d(nn.Module):
 
         The matrix is block-diagonal over the batch (:meth:`_batch_csr`) and multiplies the channels-last input
         ``(B H W, C)``. Its rows are ordered (sample, out row, out col, tap row, tap col), so the product is
-        already the GEMM's ``(B Ho Wo, k k C)`` operand: no reordering of the k*k times larger tap tensor, whose
-        copies (and the sparse transpose autograd made in every backward pass) were 40% of these layers' time
-        in the ``quick`` network.
+        already the GEMM's ``(B Ho Wo, k k C)`` operand: no reordering of the k*k times larger tap tensor. Those
+        copies, and the sparse transpose autograd made in every backward pass, were 15-19% of the forward and
+        backward time of the ``quick`` network's two SphereConv layers at batch 16.
         """
         self._check(x)
         b, ch = x.shape[0], x.shape[1]
