@@ -19,7 +19,7 @@ from fly360.cli import main
 from fly360.control import PolicyController, RenderSettings, Situation
 from fly360.errors import Fly360Error
 from fly360.policies import REGISTRY, load
-from fly360.policies.base import OBS_DIM, encode_depth
+from fly360.policies.base import OBS_DIM, NormalBank, encode_depth
 from fly360.sim import SimConfig, clearance, reset
 from fly360.train.checkpoint import atomic_directory
 from fly360.train.config import PRESETS, TrainConfig, preset
@@ -141,10 +141,12 @@ def test_pooled_depth_noise_reaches_the_network_one_draw_per_pooled_block(tmp_pa
     assert constant == pooled and 0.01 < float(noise.std()) < 0.03
 
 
-def test_the_controllers_depth_noise_follows_the_generator_it_is_handed(tmp_path: Path) -> None:
-    """The trainer hands the controller a fresh generator every iteration: the noise's bank is drawn again
-    from it, so one seed gives one noise (resume) and another seed other noise."""
-    cfg = tiny(policy_overrides={"height": 16, "width": 32, "hidden": 32, "pool": 2})
+@pytest.mark.parametrize("bank", [False, True])
+def test_the_controllers_depth_noise_follows_the_generator_it_is_handed(tmp_path: Path, bank: bool) -> None:
+    """The trainer hands the controller a fresh generator every iteration: the noise (or with
+    ``depth_noise_bank`` the noise's bank) is drawn from it, so one seed gives one noise (resume) and another
+    seed other noise."""
+    cfg = tiny(policy_overrides={"height": 16, "width": 32, "hidden": 32, "pool": 2}, depth_noise_bank=bank)
     ctl = Trainer(cfg, tmp_path / "run").controller
     ep = sample_episodes(cfg, np.random.default_rng(5), [21], kinds=[HOVER], max_steps=2)
     seen = []
@@ -160,6 +162,7 @@ def test_the_controllers_depth_noise_follows_the_generator_it_is_handed(tmp_path
     first = noise(0)
     assert 0.01 < float(first.std()) < 0.03
     assert torch.equal(noise(0), first) and not torch.allclose(noise(1), first)
+    assert isinstance(ctl._noise_source(), NormalBank) is bank
 
 
 def test_loss_weights_are_set_one_by_one_over_the_preset() -> None:

@@ -53,6 +53,9 @@ class RenderSettings:
     depth_noise: float = 0.0  # std of N(0, .) added to the encoded depth (0.02 in training)
     # one noise draw per block the network max-pools (so it sees N(0, depth_noise)), not per rendered pixel
     depth_noise_pooled: bool = False
+    # the noise from a bank of normals drawn once per generator (:class:`NormalBank`: 1/8 of the draws) instead
+    # of drawn afresh every step
+    depth_noise_bank: bool = False
     backend: str = "cpu"
 
 
@@ -101,10 +104,11 @@ class PolicyController:
         b, v, h, w, _ = out.rgb.shape
         return out.rgb.permute(0, 1, 4, 2, 3).reshape(b, 3 * v, h, w)
 
-    def _noise_source(self) -> NormalBank | None:
-        """A bank of normals drawn from the current ``generator`` (a new bank whenever it is replaced)."""
-        if self.generator is None:
-            return None
+    def _noise_source(self) -> torch.Generator | NormalBank | None:
+        """The depth noise's source: the current ``generator``, or with ``depth_noise_bank`` a bank of normals
+        drawn from it (a new bank whenever the generator is replaced)."""
+        if self.generator is None or not self.settings.depth_noise_bank:
+            return self.generator
         if self._normals is None or self._normals.generator is not self.generator:
             self._normals = NormalBank(self.generator)
         return self._normals

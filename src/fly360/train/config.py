@@ -71,6 +71,10 @@ class TrainConfig:
     # draw that noise once per block the network max-pools (it then sees N(0, depth_noise) per input pixel);
     # False: per rendered pixel, which a pool of 4 turns into +0.035 and 0.55 of the spread
     depth_noise_pooled: bool = False
+    # that noise from a bank of normals drawn once per rollout (3.5% of a quick iteration saved); off in every
+    # preset: three seeds trained with it scored 141, 101 and 115 hover trials, each below the preset's own run of
+    # the same seed (171, 116, 138; docs/training.md, thirty-fourth and thirty-fifth sessions)
+    depth_noise_bank: bool = False
     randomize_dynamics: bool = True  # dt jitter, drag, wind, thrust rate/error, OU disturbance (design 4)
     # the gradient through the drone's position and velocity is scaled by grad_decay ** dt per step (design 4;
     # the paper's simulator): the horizon over which a loss credits earlier commands (0.4: halved after 0.76 s)

@@ -119,6 +119,7 @@ class Trainer:
                 max_range=cfg.max_range,
                 depth_noise=cfg.depth_noise,
                 depth_noise_pooled=cfg.depth_noise_pooled,
+                depth_noise_bank=cfg.depth_noise_bank,
                 backend=cfg.render_backend,
             ),
         )
