@@ -67,11 +67,11 @@ def encode_depth(depth: Tensor, noise_std: float = 0.0, generator: NoiseSource =
 
     The trainer and every runtime call this before the policy. NaN/inf (no measurement) read as max range;
     the depth map is never normalised per frame. ``noise_std`` adds N(0, std) noise to the encoded value
-    (0.02 in training), drawn from ``generator`` (a ``torch.Generator``, or a :class:`NormalBank` for
-    training's cheaper draws). With ``noise_block = k`` one draw is shared by each k x k block of pixels: a
-    network that max-pools its input by k then sees N(0, std) on each of its input pixels, where independent
-    draws per pixel would reach it as the max of k * k of them (for k = 4: a bias of +1.77 std, and 0.55 of the
-    spread). H and W must then be multiples of k.
+    (0.02 in training), drawn from ``generator`` (a ``torch.Generator``, or a :class:`NormalBank`: cheaper
+    draws, off in every training preset, ``depth_noise_bank``). With ``noise_block = k`` one draw is shared by
+    each k x k block of pixels: a network that max-pools its input by k then sees N(0, std) on each of its
+    input pixels, where independent draws per pixel would reach it as the max of k * k of them (for k = 4: a
+    bias of +1.77 std, and 0.55 of the spread). H and W must then be multiples of k.
     """
     # the in-place steps act on fresh tensors only and keep what autograd saved intact
     d = torch.nan_to_num(depth, nan=DEPTH_MAX, posinf=DEPTH_MAX, neginf=DEPTH_MIN).clamp_(DEPTH_MIN, DEPTH_MAX)
