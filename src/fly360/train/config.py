@@ -53,7 +53,9 @@ class TrainConfig:
     # docs/training.md, thirty-first session)
     lr_warmup: int = 0
     weight_decay: float = 0.01  # AdamW default
-    grad_clip: float = 1.0  # max global gradient norm (not in the paper; differentiable-physics gradients spike)
+    # max global gradient norm (0: off; not in the paper): every quick step is clipped, so Adam sees each step's unit
+    # direction; off, seed 1 scored 37/160 hover trials, below all its runs (docs/training.md, thirty-sixth session)
+    grad_clip: float = 1.0
     # >0: also keep an exponential moving average of the weights (Polyak averaging, updated after every step with
     # this decay; not in the paper), which the checkpoint holds beside the last weights and `fly360 ship` ships
     # (0.99 on the quick preset scored no better than the last weights: docs/training.md, fifteenth session)
