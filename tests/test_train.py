@@ -162,7 +162,7 @@ def test_the_controllers_depth_noise_follows_the_generator_it_is_handed(tmp_path
     first = noise(0)
     assert 0.01 < float(first.std()) < 0.03
     assert torch.equal(noise(0), first) and not torch.allclose(noise(1), first)
-    assert isinstance(ctl._noise_source(), NormalBank) is bank
+    assert isinstance(ctl.noise_source, NormalBank) is bank
 
 
 def test_loss_weights_are_set_one_by_one_over_the_preset() -> None:

@@ -104,7 +104,8 @@ class PolicyController:
         b, v, h, w, _ = out.rgb.shape
         return out.rgb.permute(0, 1, 4, 2, 3).reshape(b, 3 * v, h, w)
 
-    def _noise_source(self) -> torch.Generator | NormalBank | None:
+    @property
+    def noise_source(self) -> torch.Generator | NormalBank | None:
         """The depth noise's source: the current ``generator``, or with ``depth_noise_bank`` a bank of normals
         drawn from it (a new bank whenever the generator is replaced)."""
         if self.generator is None or not self.settings.depth_noise_bank:
@@ -125,7 +126,7 @@ class PolicyController:
         else:
             self.last_depth = depth.detach()
             block = self.policy.input_pool if self.settings.depth_noise_pooled else 1
-            x = encode_depth(depth.to(p.device, p.dtype), self.settings.depth_noise, self._noise_source(), block)
+            x = encode_depth(depth.to(p.device, p.dtype), self.settings.depth_noise, self.noise_source, block)
         obs = situation.observation().to(p.device, p.dtype)
         if self.checkpoint and torch.is_grad_enabled():
             from torch.utils.checkpoint import checkpoint
