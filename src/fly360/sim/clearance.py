@@ -91,7 +91,7 @@ def path_clearance(
     Only the distance carries a gradient, and only sideways: moving along the line does not change it. A loss
     on it rewards stepping out of a sphere's way and nothing for running ahead of it, where the gradient of the
     nearest-point clearance points straight away from a sphere coming head-on (``LossWeights.path``; tried in
-    ``docs/training.md``, seventh session).
+    ``docs/training-log.md``, seventh session).
     """
     offset = p[..., None, :] - centre.detach()
     v = velocity.detach()

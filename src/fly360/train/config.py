@@ -39,7 +39,7 @@ class TrainConfig:
     seed: int = 0
     # the network's initial weights from this seed instead of ``seed`` (which then draws only the episodes, dt and
     # noise; unset in every preset). Swapped between the quick preset's seeds 0 and 1, the scores followed the
-    # episodes, not the weights (docs/training.md, thirty-second session)
+    # episodes, not the weights (docs/training-log.md, thirty-second session)
     init_seed: int | None = None
     preset: str = "custom"
     # --- optimisation (paper) ---
@@ -50,15 +50,15 @@ class TrainConfig:
     lr_final_ratio: float = 0.01  # cosine schedule ends at lr * ratio
     # >0: the lr rises linearly over this many first iterations (from lr / lr_warmup), then the cosine runs over
     # the rest (not in the paper; 0 in every preset: 50 on two quick seeds changed nothing measurable,
-    # docs/training.md, thirty-first session)
+    # docs/training-log.md, thirty-first session)
     lr_warmup: int = 0
     weight_decay: float = 0.01  # AdamW default
     # max global gradient norm (0: off; not in the paper): every quick step is clipped, so Adam sees each step's unit
-    # direction; off, seed 1 scored 37/160 hover trials, below all its runs (docs/training.md, thirty-sixth session)
+    # direction; off, seed 1 scored 37/160 hover trials, below all its runs (docs/training-log.md, thirty-sixth session)
     grad_clip: float = 1.0
     # >0: also keep an exponential moving average of the weights (Polyak averaging, updated after every step with
     # this decay; not in the paper), which the checkpoint holds beside the last weights and `fly360 ship` ships
-    # (0.99 on the quick preset scored no better than the last weights: docs/training.md, fifteenth session)
+    # (0.99 on the quick preset scored no better than the last weights: docs/training-log.md, fifteenth session)
     ema_decay: float = 0.0
     loss: LossWeights = field(default_factory=LossWeights)
     # --- memory ---
@@ -75,7 +75,7 @@ class TrainConfig:
     depth_noise_pooled: bool = False
     # that noise from a bank of normals drawn once per rollout (3.5% of a quick iteration saved); off in every
     # preset: three seeds trained with it scored 141, 101 and 115 hover trials, each below the preset's own run of
-    # the same seed (171, 116, 138; docs/training.md, thirty-fourth and thirty-fifth sessions)
+    # the same seed (171, 116, 138; docs/training-log.md, thirty-fourth and thirty-fifth sessions)
     depth_noise_bank: bool = False
     randomize_dynamics: bool = True  # dt jitter, drag, wind, thrust rate/error, OU disturbance (design 4)
     # the gradient through the drone's position and velocity is scaled by grad_decay ** dt per step (design 4;
@@ -99,7 +99,7 @@ class TrainConfig:
     # aim this far off the drone (m, perpendicular to the throw): a throw aimed dead at a hovering drone gives
     # no sideways gradient (the pass is symmetric about the line), a near miss says which way is out; homing
     # spheres keep the offset while they re-aim. Off in every preset: 0-0.5 m with the quick preset's homing
-    # scored worse on the benchmark (docs/training.md, ninth session)
+    # scored worse on the benchmark (docs/training-log.md, ninth session)
     launch_miss: Range = (0.0, 0.0)
     # a sphere farther than this from the drone (m) re-aims at it every step, then flies straight (0: straight
     # throws): a drone that keeps moving about is missed by straight throws without seeing them, not by these
@@ -285,7 +285,7 @@ def preset(name: str, method: str = "fly360", **changes: Any) -> TrainConfig:
         base.update(device="cuda", render_backend="torch", grad_checkpoint=True, val_every=100)
     elif name == "quick":
         # throws the drone can dodge, homing on it until their last 2-3.5 m: straight throws from a few metres
-        # taught the CPU runs to wander about blind (docs/training.md, fifth session); from low elevations, where
+        # taught the CPU runs to wander about blind (docs/training-log.md, fifth session); from low elevations, where
         # the drone among clutter was hit most (eleventh session); 750 iterations fit 45 min on two ranks here;
         # the lineage script's leading tracking window: 45% of hover trials against 39% over four seeds, at a
         # cost in the film task (twenty-fifth session)

@@ -24,7 +24,7 @@ class LossWeights:
     leave its objective unchanged (``path``, ``pull``, ``hover_tracking``, ``tracking_form``)."""
 
     # 0.5 on the quick preset: more hover trials collision-free, but a followed target trailed by ~10 m
-    # (docs/training.md, twenty-second session)
+    # (docs/training-log.md, twenty-second session)
     tracking: float = 1.0
     avoid: float = 1.5
     collide: float = 2.0
@@ -32,24 +32,24 @@ class LossWeights:
     acceleration: float = 0.01
     jerk: float = 0.001
     # summed over the three components; the lineage script's mean weighs it a third as much. A third of 2.0 on the
-    # quick preset's seed 1: 39/160 hover trials against 48/160 (docs/training.md, twenty-sixth session)
+    # quick preset's seed 1: 39/160 hover trials against 48/160 (docs/training-log.md, twenty-sixth session)
     velocity_prediction: float = 2.0
     moving_average_steps: int = 30
     min_approach_speed: float = 1.0  # v_to is clamped from below and carries no gradient
     # not in the paper, off in every preset: clearance from the straight paths of thrown spheres due within
     # path_horizon seconds (fly360.sim.clearance.path_clearance), weighted like avoid. 1.5 on the quick preset
-    # scored worse on the benchmark (docs/training.md, seventh session)
+    # scored worse on the benchmark (docs/training-log.md, seventh session)
     path: float = 0.0
     path_horizon: float = 2.0
     # not in the paper, off in every preset: the tracking term differentiated through the target velocity
     # (goal - p, clipped) instead of through the velocity, i.e. a pull back toward the goal point. The paper's
     # tracking term (as we read it) gives no gradient for where a dodge leaves the drone; pull = tracking adds
     # exactly the missing half of the full tracking gradient. 1.0 and 0.25 on the quick preset held the drone
-    # nearer its point and scored worse on the benchmark (docs/training.md, fifteenth session)
+    # nearer its point and scored worse on the benchmark (docs/training-log.md, fifteenth session)
     pull: float = 0.0
     # not in the paper (which has no episode kinds), 1.0 in every preset: a factor on the tracking (and pull)
     # term in hover episodes only. 0.5 on the quick preset: one seed held its point and gained hover trials,
-    # another climbed 10 m off its point; the follow task about kept (docs/training.md, twenty-third session)
+    # another climbed 10 m off its point; the follow task about kept (docs/training-log.md, twenty-third session)
     hover_tracking: float = 1.0
     # "paper": the appendix's formula, SmoothL1 per component of (mean of v over steps t-29..t) - target_t.
     # "lineage": the form of the lineage's training script (DiffPhysDrone's main_cuda.py, whose coefficients and
@@ -58,10 +58,10 @@ class LossWeights:
     # within the window costs little. Only over the whole rollout (tbptt_window 0). The quick preset's: over four
     # seeds 45% of the benchmark's easiest hover trials collision-free against the paper form's 39% (three seeds
     # gained 26 of 320, one lost 6), holding the point as closely; it films worse (19% of the 3 m/s film trials
-    # against 47%; docs/training.md, twenty-fifth session)
+    # against 47%; docs/training-log.md, twenty-fifth session)
     # "hover-lineage": the lineage form in hover episodes, the paper form in goal and moving-goal episodes (each
     # episode's term a mean over its own steps), to keep the film task. On the quick preset's seed 0 it filmed no
-    # better (5/20 against 4/20) and lost hover trials (114/320 against 171/320; docs/training.md,
+    # better (5/20 against 4/20) and lost hover trials (114/320 against 171/320; docs/training-log.md,
     # twenty-sixth session)
     tracking_form: str = "paper"
 
