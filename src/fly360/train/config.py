@@ -288,7 +288,8 @@ def preset(name: str, method: str = "fly360", **changes: Any) -> TrainConfig:
         # taught the CPU runs to wander about blind (docs/training-log.md, fifth session); from low elevations, where
         # the drone among clutter was hit most (eleventh session); 750 iterations fit 45 min on two ranks here;
         # the lineage script's leading tracking window: 45% of hover trials against 39% over four seeds, at a
-        # cost in the film task (twenty-fifth session)
+        # cost in the film task (twenty-fifth session); 3-5 spheres per episode instead of 2-4 scored 194/320 hover
+        # trials on seed 1 but 120/320 on seed 4 (forty-third session)
         base.update(
             policy_overrides=quick_net, iterations=750, batch_size=16, rollout_steps=128, val_every=50,
             val_batch=16, val_steps=225, checkpoint_minutes=3.0, threads=1, episode_mix=(0.7, 0.15, 0.15),
