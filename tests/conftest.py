@@ -1,4 +1,6 @@
-"""Shared test settings."""
+"""Shared test settings and fixtures."""
+
+import signal
 
 import pytest
 import torch
@@ -12,3 +14,22 @@ def _one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+@pytest.fixture
+def signal_after_iteration(monkeypatch):
+    """``signal_after_iteration(TrainerClass, n)``: each trainer of the class sends itself SIGTERM at the end of
+    its iteration ``n``, as ``kill PID`` would mid-run. ``monkeypatch.undo()`` stops it."""
+
+    def install(trainer_class: type, iteration: int) -> None:
+        step = trainer_class.train_iteration
+
+        def train_iteration(self):
+            row = step(self)
+            if self.iteration == iteration:
+                signal.raise_signal(signal.SIGTERM)
+            return row
+
+        monkeypatch.setattr(trainer_class, "train_iteration", train_iteration)
+
+    return install

@@ -290,6 +290,16 @@ def test_train_depth_cli(tmp_path, capsys):
         main([*base, "--iterations", "2", "--minutes", "1"])
 
 
+def test_train_depth_stopped_by_sigterm_checkpoints_and_resumes(tmp_path, capsys, monkeypatch, signal_after_iteration):
+    run = str(tmp_path / "run")
+    signal_after_iteration(DepthTrainer, 1)
+    assert main(["train-depth", "--preset", "tiny", "--out", run, "--iterations", "2", "--no-progress"]) == 143
+    assert "(iteration 1" in capsys.readouterr().out
+    monkeypatch.undo()
+    assert main(["train-depth", "--out", run, "--resume", "--no-progress"]) == 0
+    assert "(iteration 2" in capsys.readouterr().out
+
+
 def test_minutes_budget_fixes_the_iteration_count(tmp_path):
     trainer = DepthTrainer(preset("tiny", minutes=0.01, val_every=0), tmp_path / "run")
     assert trainer.total is None

@@ -6,6 +6,7 @@ import csv
 import dataclasses
 import json
 import math
+import signal
 import sys
 from pathlib import Path
 
@@ -21,6 +22,7 @@ from fly360.errors import Fly360Error
 from fly360.policies import REGISTRY, load
 from fly360.policies.base import OBS_DIM, NormalBank, encode_depth
 from fly360.sim import SimConfig, clearance, reset
+from fly360.stopping import StopRequest
 from fly360.train.checkpoint import atomic_directory
 from fly360.train.config import PRESETS, TrainConfig, preset
 from fly360.train.episodes import GOAL, HOVER, MOVING, FixedThrows, sample_episodes
@@ -571,12 +573,18 @@ def test_tiny_preset_runs_end_to_end_through_the_cli(tmp_path: Path, capsys) -> 
     assert "--compare" in capsys.readouterr().err
 
 
-def test_resume_reproduces_the_uninterrupted_run(tmp_path: Path) -> None:
+def test_resume_after_a_signal_reproduces_the_uninterrupted_run(
+    tmp_path: Path, monkeypatch, signal_after_iteration
+) -> None:
     cfg = tiny(iterations=4, val_every=0)
     a = Trainer(cfg, tmp_path / "a")
     rows_a = a.run(progress=False)
+    signal_after_iteration(Trainer, 2)
     b = Trainer(cfg, tmp_path / "b")
-    b.run(until=2, progress=False)
+    with StopRequest() as stop:
+        stopped = b.run(progress=False, stop=stop)
+    assert (len(stopped), b.stopped_by) == (2, "SIGTERM")  # it finished iteration 2, checkpointed, returned
+    monkeypatch.undo()
     del b
     b = Trainer(cfg, tmp_path / "b", resume=True)
     assert b.iteration == 2
@@ -586,6 +594,20 @@ def test_resume_reproduces_the_uninterrupted_run(tmp_path: Path) -> None:
     for pa, pb in zip(a.policy.parameters(), b.policy.parameters(), strict=True):
         assert torch.equal(pa, pb)
     assert [r["total"] for r in _rows(tmp_path / "a")] == [r["total"] for r in _rows(tmp_path / "b")]
+
+
+def test_train_command_stopped_by_sigterm_says_how_to_go_on(
+    tmp_path: Path, monkeypatch, capsys, signal_after_iteration
+) -> None:
+    run, handler = tmp_path / "run", signal.getsignal(signal.SIGTERM)
+    signal_after_iteration(Trainer, 1)
+    assert main(["train", "--preset", "tiny", "--out", str(run), "--no-progress"]) == 128 + signal.SIGTERM
+    out = capsys.readouterr().out
+    assert "iteration 1/3" in out and "stopped by SIGTERM" in out and "--resume" in out
+    assert signal.getsignal(signal.SIGTERM) is handler  # the command put the handler back
+    monkeypatch.undo()
+    assert main(["train", "--preset", "tiny", "--out", str(run), "--no-progress", "--resume"]) == 0
+    assert [int(r["iteration"]) for r in _rows(run)] == [1, 2, 3]
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
@@ -714,14 +736,26 @@ def _ddp_worker(rank: int, store: str, out: str) -> None:
     set_threads(1)
     dist.init_process_group("gloo", init_method=f"file://{store}", rank=rank, world_size=2)
     try:
-        cfg = tiny(iterations=2, val_every=0)
+        cfg = tiny(iterations=3, val_every=0)
         trainer = Trainer(cfg, Path(out) / "run")
         init = [p.detach().clone() for p in trainer.policy.parameters()]
-        rows = trainer.run(progress=False)
+        if rank == 1:  # a signal that reaches one rank only: both must stop after the same iteration
+            step = trainer.train_iteration
+
+            def step_then_signal() -> dict:
+                row = step()
+                if trainer.iteration == 2:
+                    signal.raise_signal(signal.SIGTERM)
+                return row
+
+            trainer.train_iteration = step_then_signal
+        with StopRequest() as stop:
+            rows = trainer.run(progress=False, stop=stop)
         params = torch.cat([p.detach().reshape(-1) for p in trainer.policy.parameters()])
         moved = float(sum((p.detach() - q).abs().sum() for p, q in zip(trainer.policy.parameters(), init, strict=True)))
         save_file({"params": params.contiguous()}, str(Path(out) / f"rank{rank}.safetensors"))
-        info = {"moved": moved, "local": trainer.local_loss, "total": rows[-1]["total"]}
+        info = {"moved": moved, "local": trainer.local_loss, "total": rows[-1]["total"],
+                "iteration": trainer.iteration, "stopped_by": trainer.stopped_by}  # fmt: skip
         (Path(out) / f"rank{rank}.json").write_text(json.dumps(info))
     finally:
         dist.destroy_process_group()
@@ -736,6 +770,11 @@ def test_two_rank_data_parallel_keeps_parameters_identical(tmp_path: Path) -> No
     p0, p1 = (load_file(str(tmp_path / f"rank{k}.safetensors"))["params"] for k in (0, 1))
     r0, r1 = (json.loads((tmp_path / f"rank{k}.json").read_text()) for k in (0, 1))
     assert torch.equal(p0, p1)  # the same update on both ranks
+    assert (r0["iteration"], r0["stopped_by"], r1["iteration"], r1["stopped_by"]) == (
+        2, "another rank's signal", 2, "SIGTERM"
+    )  # fmt: skip
+    saved = json.loads((tmp_path / "run" / "checkpoint" / "trainer.json").read_text())
+    assert saved["iteration"] == 2
     assert r0["moved"] > 0 and r1["moved"] > 0  # ... which did move the parameters
     assert r0["local"] != r1["local"]  # each rank simulated its own batch
     assert r0["total"] == pytest.approx(0.5 * (r0["local"] + r1["local"]))  # the logged loss is the mean

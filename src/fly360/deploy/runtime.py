@@ -18,7 +18,6 @@ Ctrl-C (SIGINT) or SIGTERM ends the loop after the current cycle and sends holds
 from __future__ import annotations
 
 import re
-import signal
 import threading
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -38,6 +37,7 @@ from fly360.errors import Fly360Error
 from fly360.policies import Policy
 from fly360.scene.primitives import Scene, SceneBatch
 from fly360.sim import SimConfig, reset
+from fly360.stopping import StopRequest
 
 
 @dataclass
@@ -194,37 +194,32 @@ class FlightLoop:
     def run(self) -> dict:
         """Cycle at the configured rate until ``duration``, :meth:`stop` or Ctrl-C; then hold and summarise."""
         period = 1.0 / self.config.rate
-        previous = {}
-        if threading.current_thread() is threading.main_thread():  # Ctrl-C, or a service manager's stop
-            previous = {sig: signal.signal(sig, self._on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+        # Ctrl-C, or a service manager's stop: end the cycle, then hold (a repeat must not skip the holds)
+        stop = StopRequest("holding position, then stopping", abort_on_repeat=False, on_request=self.stopping.set)
         if self.log is not None:
             self.log.write("header", config=_config_dict(self.config), policy=getattr(self.decision, "name", "?"),
                            backend=self.perception.name, rate=self.config.rate, connect=self.link.url)  # fmt: skip
         start = next_tick = time.monotonic()
         try:
-            while not self.stopping.is_set():
-                if self.config.duration is not None and time.monotonic() - start >= self.config.duration:
-                    break
-                c0 = time.perf_counter()
-                rec = self.cycle()
-                rec.setdefault("latency_ms", {})["cycle"] = (time.perf_counter() - c0) * 1e3
-                if self.log is not None:
-                    self.log.write("cycle", **rec)
-                next_tick += period
-                delay = next_tick - time.monotonic()
-                if delay > 0:
-                    self.stopping.wait(delay)
-                elif delay < -period:
-                    next_tick = time.monotonic()  # overran by more than a cycle: do not try to catch up
+            with stop:
+                while not self.stopping.is_set():
+                    if self.config.duration is not None and time.monotonic() - start >= self.config.duration:
+                        break
+                    c0 = time.perf_counter()
+                    rec = self.cycle()
+                    rec.setdefault("latency_ms", {})["cycle"] = (time.perf_counter() - c0) * 1e3
+                    if self.log is not None:
+                        self.log.write("cycle", **rec)
+                    next_tick += period
+                    delay = next_tick - time.monotonic()
+                    if delay > 0:
+                        self.stopping.wait(delay)
+                    elif delay < -period:
+                        next_tick = time.monotonic()  # overran by more than a cycle: do not try to catch up
         finally:
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
+            self.signal = stop.signal
             self._shutdown()
         return dict(self.counts)
-
-    def _on_signal(self, signum, frame) -> None:
-        self.signal = signal.Signals(signum).name
-        self.stopping.set()
 
     def stop(self) -> None:
         self.stopping.set()

@@ -45,6 +45,7 @@ from fly360.perception.panodepth import (
     load_network,
     save_network,
 )
+from fly360.stopping import StopRequest
 from fly360.train.checkpoint import atomic_directory, check_resumable, optimizer_tensors, restore_optimizer
 from fly360.train.runlog import LOG_NAME, RunLog, read_log
 
@@ -296,8 +297,11 @@ class DepthTrainer:
         end = min(x for x in (self.total, until) if x is not None) if (self.total, until) != (None, None) else None
         return end is not None and self.iteration >= end
 
-    def run(self, until: int | None = None, progress: bool = True) -> list[dict[str, Any]]:
-        """Train to the end (or to iteration ``until``); checkpoint periodically and at the end."""
+    def run(
+        self, until: int | None = None, progress: bool = True, stop: StopRequest | None = None
+    ) -> list[dict[str, Any]]:
+        """Train to the end (or to iteration ``until``, or until ``stop`` is set by a signal); checkpoint
+        periodically and at the end."""
         cfg = self.cfg
         log = RunLog(self.run_dir, self.iteration, columns=COLUMNS)
         bar = None
@@ -334,9 +338,11 @@ class DepthTrainer:
                     bar.update(1)
                     val = f" val AbsRel {self.last_val['val_absrel']:.3f}" if self.last_val else ""
                     bar.set_postfix_str(f"loss {row['loss']:.3f}{val}")
-                if self._finished(until) or time.monotonic() - last_save > 60.0 * cfg.checkpoint_minutes:
+                if stop or self._finished(until) or time.monotonic() - last_save > 60.0 * cfg.checkpoint_minutes:
                     self.save()
                     last_save = time.monotonic()
+                if stop:
+                    break
         finally:
             if bar is not None:
                 bar.close()
@@ -425,9 +431,12 @@ def config_from_args(args: argparse.Namespace) -> DepthTrainConfig:
 
 def _cmd(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
-    trainer = DepthTrainer(cfg, args.out, resume=args.resume)
-    trainer.run(progress=not args.no_progress)
+    with StopRequest("finishing this iteration, then writing a checkpoint") as stop:
+        trainer = DepthTrainer(cfg, args.out, resume=args.resume)
+        trainer.run(progress=not args.no_progress, stop=stop)
     v = trainer.last_val
     summary = f", validation AbsRel {v['val_absrel']:.3f}, delta<1.25 {v['val_delta1']:.3f}" if v else ""
     print(f"wrote {Path(args.out) / CHECKPOINT_DIR} (iteration {trainer.iteration}{summary})")
-    return 0
+    if stop:
+        print(f"stopped by {stop.signal}: add --resume to the same command to go on")
+    return stop.exit_code

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from fly360.errors import Fly360Error
+from fly360.stopping import StopRequest
 from fly360.train.config import DEVICES, PRESETS, YAW_STRATEGIES, TrainConfig, field_names, preset
 from fly360.train.ship import WEIGHTS
 
@@ -64,20 +65,23 @@ def cmd_train(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
     distributed = _init_distributed(cfg.device)
     try:
-        trainer = Trainer(cfg, args.out, resume=args.resume)
-        trainer.run(until=args.stop_at, progress=not args.no_progress)
+        with StopRequest("finishing this iteration, then writing a checkpoint") as stop:
+            trainer = Trainer(cfg, args.out, resume=args.resume)
+            trainer.run(until=args.stop_at, progress=not args.no_progress, stop=stop)
         if trainer.rank == 0:
             val = trainer.last_val
             msg = f"iteration {trainer.iteration}/{cfg.iterations} in {trainer.elapsed / 60:.1f} min"
             if val:
                 msg += f"; validation success {val['val_success']:.2f} (hover {val['val_success_hover']:.2f})"
             print(f"{msg}; run in {args.out} (checkpoint/, log.csv, loss.png)")
+            if trainer.stopped_by:
+                print(f"stopped by {trainer.stopped_by} with a checkpoint: add --resume to the same command to go on")
     finally:
         if distributed:
             import torch.distributed as dist
 
             dist.destroy_process_group()
-    return 0
+    return (stop.exit_code or 1) if trainer.stopped_by else 0
 
 
 def cmd_plot(args: argparse.Namespace) -> int:

@@ -27,6 +27,7 @@ from fly360.control import PolicyController, RenderSettings
 from fly360.errors import Fly360Error
 from fly360.policies import Policy, build
 from fly360.sim import SimConfig
+from fly360.stopping import StopRequest
 from fly360.train.checkpoint import (
     check_resumable,
     has_checkpoint,
@@ -127,6 +128,7 @@ class Trainer:
         self.iteration, self.elapsed = 0, 0.0
         self.last_val: dict[str, float] = {}
         self.local_loss = math.nan
+        self.stopped_by: str | None = None  # the signal that stopped :meth:`run` before its end
         if resume:
             info = load_checkpoint(self.run_dir, self.policy, self.optimizer, self.ema)
             self.iteration, self.elapsed = int(info["iteration"]), float(info.get("elapsed_s", 0.0))
@@ -237,8 +239,13 @@ class Trainer:
                     "world_size": self.world_size}  # fmt: skip
             save_checkpoint(self.run_dir, self.policy, self.optimizer, info, self.ema)
 
-    def run(self, until: int | None = None, progress: bool = True) -> list[dict[str, Any]]:
-        """Train up to iteration ``until`` (default: the config's last); checkpoint periodically and at the end."""
+    def run(
+        self, until: int | None = None, progress: bool = True, stop: StopRequest | None = None
+    ) -> list[dict[str, Any]]:
+        """Train up to iteration ``until`` (default: the config's last); checkpoint periodically and at the end.
+
+        Once ``stop`` is set (a signal, see :mod:`fly360.stopping`) on any rank, every rank finishes the
+        iteration, the checkpoint is written and the loop returns with :attr:`stopped_by` naming the signal."""
         cfg = self.cfg
         end = min(cfg.iterations, until if until is not None else cfg.iterations)
         log = RunLog(self.run_dir, self.iteration, cfg.tensorboard) if self.rank == 0 else None
@@ -271,13 +278,17 @@ class Trainer:
                     bar.update(1)
                     bar.set_postfix_str(_postfix(row, self.last_val))
                 due = time.monotonic() - last_save > 60.0 * cfg.checkpoint_minutes
-                if self.world_size > 1:  # every rank must agree (rank 0's clock decides)
-                    flag = torch.tensor([float(due)])
-                    dist.broadcast(flag, 0)
-                    due = bool(flag.item())
-                if due or self.iteration == end:
+                asked = bool(stop)
+                if self.world_size > 1:  # every rank must agree: rank 0's clock decides, any rank's signal stops
+                    flags = torch.tensor([float(due and self.rank == 0), float(asked)])
+                    dist.all_reduce(flags, op=dist.ReduceOp.MAX)
+                    due, asked = bool(flags[0]), bool(flags[1])
+                if due or asked or self.iteration == end:
                     self.save()
                     last_save = time.monotonic()
+                if asked and self.iteration < end:
+                    self.stopped_by = stop.signal if stop else "another rank's signal"
+                    break
         finally:
             if bar is not None:
                 bar.close()
