@@ -288,6 +288,8 @@ class Trainer:
                     last_save = time.monotonic()
                 if asked and self.iteration < end:
                     self.stopped_by = stop.signal if stop else "another rank's signal"
+                    if self.world_size > 1:
+                        dist.barrier()  # no rank exits (and has the launcher kill the others) before the save
                     break
         finally:
             if bar is not None:
