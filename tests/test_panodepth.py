@@ -300,6 +300,14 @@ def test_train_depth_stopped_by_sigterm_checkpoints_and_resumes(tmp_path, capsys
     assert "(iteration 2" in capsys.readouterr().out
 
 
+def test_train_depth_signal_in_the_final_iteration_completes_the_run(tmp_path, capsys, signal_after_iteration):
+    signal_after_iteration(DepthTrainer, 2)
+    args = ["train-depth", "--preset", "tiny", "--out", str(tmp_path / "run"), "--iterations", "2", "--no-progress"]
+    assert main(args) == 0  # nothing is left to resume, so the run ends as complete
+    out = capsys.readouterr().out
+    assert "(iteration 2" in out and "stopped by" not in out
+
+
 def test_minutes_budget_fixes_the_iteration_count(tmp_path):
     trainer = DepthTrainer(preset("tiny", minutes=0.01, val_every=0), tmp_path / "run")
     assert trainer.total is None

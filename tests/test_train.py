@@ -610,6 +610,15 @@ def test_train_command_stopped_by_sigterm_says_how_to_go_on(
     assert [int(r["iteration"]) for r in _rows(run)] == [1, 2, 3]
 
 
+def test_train_command_signal_in_the_final_iteration_completes_the_run(
+    tmp_path: Path, capsys, signal_after_iteration
+) -> None:
+    signal_after_iteration(Trainer, 3)  # the tiny preset's last iteration
+    assert main(["train", "--preset", "tiny", "--out", str(tmp_path / "run"), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "iteration 3/3" in out and "stopped by" not in out
+
+
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
 def test_tiny_preset_trains_validates_and_resumes_on_cuda(tmp_path: Path) -> None:
     """The paper preset's GPU path (torch ray caster, device generators, checkpointed activations) on the tiny

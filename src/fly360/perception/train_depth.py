@@ -196,6 +196,7 @@ class DepthTrainer:
         self.optimizer = torch.optim.AdamW(self.net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         self.iteration, self.elapsed, self.total = 0, 0.0, cfg.iterations
         self.last_val: dict[str, float] = {}
+        self.stopped_by: str | None = None  # the signal that stopped :meth:`run` before its end
         self._val: tuple[Tensor, Tensor] | None = None
         if resume:
             self._load()
@@ -341,7 +342,8 @@ class DepthTrainer:
                 if stop or self._finished(until) or time.monotonic() - last_save > 60.0 * cfg.checkpoint_minutes:
                     self.save()
                     last_save = time.monotonic()
-                if stop:
+                if stop and not self._finished(until):
+                    self.stopped_by = stop.signal
                     break
         finally:
             if bar is not None:
@@ -437,6 +439,6 @@ def _cmd(args: argparse.Namespace) -> int:
     v = trainer.last_val
     summary = f", validation AbsRel {v['val_absrel']:.3f}, delta<1.25 {v['val_delta1']:.3f}" if v else ""
     print(f"wrote {Path(args.out) / CHECKPOINT_DIR} (iteration {trainer.iteration}{summary})")
-    if stop:
-        print(f"stopped by {stop.signal}: add --resume to the same command to go on")
-    return stop.exit_code
+    if trainer.stopped_by:
+        print(f"stopped by {trainer.stopped_by}: add --resume to the same command to go on")
+    return stop.exit_code if trainer.stopped_by else 0
