@@ -18,7 +18,8 @@ state that drifts over the benchmark's two minutes, far beyond the training roll
 rising with time). The benchmark aims each throw where the drone would be if it kept its velocity, so a
 drone at rest gets throws dead on it and a moving one gets intercept courses that miss if it turns.
 ``--jobs N`` runs the seeds in N processes and pools them into the same figures as one process.
-Ends with one JSON line (per-seed SR, contacts, the median and shares of "along", and the per-throw rates).
+Ends with one JSON line (per-seed SR, contacts, CT, tracking error and mean speed, their means over the seeds,
+the median and shares of "along", and the per-throw rates).
 """
 
 from __future__ import annotations
@@ -123,12 +124,21 @@ def shares(rows: list[dict[str, float]]) -> dict[str, float]:
     }  # fmt: skip
 
 
-def score_seed(setting: Setting) -> tuple[dict[str, int], list, list, str]:
+RUN_FIGURES = ("ct", "tracking_error", "mean_speed")  # per-trial means of the benchmark, kept per seed
+
+
+def score_seed(setting: Setting) -> tuple[dict[str, float], list, list, str]:
     """One seed's trials: its per-seed figures, contact rows, throw rows and benchmark line."""
     result = run(setting)
     found = contacts(result)
-    per_seed = {"seed": setting.seed, "successes": result.summary["successes"], "contacts": len(found)}
+    per_seed = {"seed": setting.seed, "successes": result.summary["successes"], "contacts": len(found),
+                **{k: round(float(result.summary[k]), 4) for k in RUN_FIGURES}}  # fmt: skip
     return per_seed, found, throws(result.record), result.line()
+
+
+def seed_means(per_seed: list[dict[str, float]]) -> dict[str, float]:
+    """CT, tracking error and mean speed averaged over the seeds (each seed runs the same number of trials)."""
+    return {f"{k}_mean": round(float(np.mean([s[k] for s in per_seed])), 4) for k in RUN_FIGURES}
 
 
 def main() -> None:
@@ -162,10 +172,12 @@ def main() -> None:
     successes, trials = sum(s["successes"] for s in per_seed), args.trials * len(per_seed)
     summary = {"checkpoint": args.checkpoint, "setting": settings[0].label(), "per_seed": per_seed,
                "successes": successes, "trials": trials,
-               "sr_interval95": [round(x, 3) for x in success_interval(successes, trials)],
+               "sr_interval95": [round(x, 3) for x in success_interval(successes, trials)], **seed_means(per_seed),
                "contacts": len(rows), **shares(rows), **throw_rates(flights)}  # fmt: skip
     low, high = summary["sr_interval95"]
-    print(f"SR {successes}/{trials} over all seeds (95% interval {low:.0%}-{high:.0%})")
+    print(f"SR {successes}/{trials} over all seeds (95% interval {low:.0%}-{high:.0%}); per trial CT "
+          f"{summary['ct_mean']:.3f} s, tracking error {summary['tracking_error_mean']:.2f} m, "
+          f"speed {summary['mean_speed_mean']:.2f} m/s")  # fmt: skip
     if rows:
         print(f"{len(rows)} contacts: along the sphere's flight median {summary['along_median']:.2f} m/s, fleeing "
               f"(> 1 m/s) {summary['fleeing_share']:.0%}, sideways (|along| < 0.5) {summary['sideways_share']:.0%}, "

@@ -385,6 +385,13 @@ def test_contact_geometry_counts_throws_by_speed_at_throw_and_elevation():
     assert rates["by_elevation"] == {"-90-5": [1, 1.0], "25-90": [1, 0.0]}
 
 
+def test_contact_geometry_averages_the_run_figures_over_seeds():
+    geometry = _load_bench_script("contact_geometry")
+    per_seed = [{"seed": 0, "ct": 0.1, "tracking_error": 1.0, "mean_speed": 0.5},
+                {"seed": 1, "ct": 0.3, "tracking_error": 2.0, "mean_speed": 1.5}]  # fmt: skip
+    assert geometry.seed_means(per_seed) == {"ct_mean": 0.2, "tracking_error_mean": 1.5, "mean_speed_mean": 1.0}
+
+
 def test_single_throw_test_hovers_at_the_benchmark_hover_points_of_an_env():
     import torch
 
