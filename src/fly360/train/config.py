@@ -288,8 +288,8 @@ def preset(name: str, method: str = "fly360", **changes: Any) -> TrainConfig:
         # taught the CPU runs to wander about blind (docs/training-log.md, fifth session); from low elevations, where
         # the drone among clutter was hit most (eleventh session); 750 iterations fit 45 min on two ranks here;
         # the lineage script's leading tracking window: 45% of hover trials against 39% over four seeds, at a
-        # cost in the film task (twenty-fifth session); 3-5 spheres per episode instead of 2-4: 1236/2560 hover
-        # trials (48%) over seeds 1, 4, 2, 0, 5, 6, 7 and 8; its first seven streams 1071/2240 against 984/2240 (44%)
+        # cost in the film task (twenty-fifth session); 3-5 spheres per episode instead of 2-4: 1352/2880 hover
+        # trials (47%) over seeds 1, 4, 2, 0, 5, 6, 7, 8 and 9; its first seven streams 1071/2240 against 984/2240 (44%)
         # for the 2-4 preset's runs of them (forty-third to forty-seventh sessions; the shipped weights used 2-4)
         base.update(
             policy_overrides=quick_net, iterations=750, batch_size=16, rollout_steps=128, val_every=50,
