@@ -18,8 +18,8 @@ state that drifts over the benchmark's two minutes, far beyond the training roll
 rising with time). The benchmark aims each throw where the drone would be if it kept its velocity, so a
 drone at rest gets throws dead on it and a moving one gets intercept courses that miss if it turns.
 ``--jobs N`` runs the seeds in N processes and pools them into the same figures as one process.
-Ends with one JSON line (per-seed SR, contacts, CT, tracking error and mean speed, their means over the seeds,
-the median and shares of "along", and the per-throw rates).
+Ends with one JSON line (per-seed SR, contacts, CT, tracking error and mean speed; the same figures and SR's 95%
+interval over all seeds' trials pooled, the median and shares of "along", and the per-throw rates).
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from fly360.bench.metrics import contact_onsets, success_interval
+from fly360.bench.metrics import contact_onsets, summarize
 from fly360.bench.protocol import Run, Setting, run
 from fly360.scene.primitives import PAD_POSITION
 from fly360.tasks import TaskSpec
@@ -124,21 +124,25 @@ def shares(rows: list[dict[str, float]]) -> dict[str, float]:
     }  # fmt: skip
 
 
-RUN_FIGURES = ("ct", "tracking_error", "mean_speed")  # per-trial means of the benchmark, kept per seed
+RUN_FIGURES = ("ct", "tracking_error", "mean_speed")  # per-trial means of the benchmark
 
 
-def score_seed(setting: Setting) -> tuple[dict[str, float], list, list, str]:
-    """One seed's trials: its per-seed figures, contact rows, throw rows and benchmark line."""
+def score_seed(setting: Setting) -> tuple[dict[str, float], list[dict], list, list, str]:
+    """One seed's trials: its per-seed figures, its episodes, contact rows, throw rows and benchmark line."""
     result = run(setting)
     found = contacts(result)
     per_seed = {"seed": setting.seed, "successes": result.summary["successes"], "contacts": len(found),
                 **{k: round(float(result.summary[k]), 4) for k in RUN_FIGURES}}  # fmt: skip
-    return per_seed, found, throws(result.record), result.line()
+    return per_seed, result.episodes, found, throws(result.record), result.line()
 
 
-def seed_means(per_seed: list[dict[str, float]]) -> dict[str, float]:
-    """CT, tracking error and mean speed averaged over the seeds (each seed runs the same number of trials)."""
-    return {f"{k}_mean": round(float(np.mean([s[k] for s in per_seed])), 4) for k in RUN_FIGURES}
+def pooled_figures(episodes: list[dict]) -> dict[str, object]:
+    """Successes, trials, SR's 95% interval and the per-trial means of ``RUN_FIGURES`` over every seed's trials
+    (the benchmark's own ``summarize`` of the pooled episodes)."""
+    summary = summarize(episodes)
+    return {"successes": summary["successes"], "trials": summary["trials"],
+            "sr_interval95": [round(summary["sr_low"], 3), round(summary["sr_high"], 3)],
+            **{f"{k}_mean": round(float(summary[k]), 4) for k in RUN_FIGURES}}  # fmt: skip
 
 
 def main() -> None:
@@ -158,25 +162,23 @@ def main() -> None:
     spec = TaskSpec(args.task, args.env, objects=args.objects, speed=args.speed)
     settings = [Setting(spec, method=args.method, checkpoint=args.checkpoint, trials=args.trials, seed=int(s))
                 for s in args.seeds.split(",")]  # fmt: skip
-    per_seed, rows, flights = [], [], []
+    per_seed, episodes, rows, flights = [], [], [], []
     with contextlib.ExitStack() as stack:
         mapper = map
         if args.jobs > 1:  # spawn: a forked child would inherit torch's and numba's thread pools mid-state
             spawn = multiprocessing.get_context("spawn")
             mapper = stack.enter_context(ProcessPoolExecutor(min(args.jobs, len(settings)), mp_context=spawn)).map
-        for seed_figures, found, flown, line in mapper(score_seed, settings):
+        for seed_figures, trials_of_seed, found, flown, line in mapper(score_seed, settings):
             per_seed.append(seed_figures)
+            episodes += trials_of_seed
             rows += found
             flights += flown
             print(line, flush=True)
-    successes, trials = sum(s["successes"] for s in per_seed), args.trials * len(per_seed)
     summary = {"checkpoint": args.checkpoint, "setting": settings[0].label(), "per_seed": per_seed,
-               "successes": successes, "trials": trials,
-               "sr_interval95": [round(x, 3) for x in success_interval(successes, trials)], **seed_means(per_seed),
-               "contacts": len(rows), **shares(rows), **throw_rates(flights)}  # fmt: skip
+               **pooled_figures(episodes), "contacts": len(rows), **shares(rows), **throw_rates(flights)}  # fmt: skip
     low, high = summary["sr_interval95"]
-    print(f"SR {successes}/{trials} over all seeds (95% interval {low:.0%}-{high:.0%}); per trial CT "
-          f"{summary['ct_mean']:.3f} s, tracking error {summary['tracking_error_mean']:.2f} m, "
+    print(f"SR {summary['successes']}/{summary['trials']} over all seeds (95% interval {low:.0%}-{high:.0%}); "
+          f"per trial CT {summary['ct_mean']:.3f} s, tracking error {summary['tracking_error_mean']:.2f} m, "
           f"speed {summary['mean_speed_mean']:.2f} m/s")  # fmt: skip
     if rows:
         print(f"{len(rows)} contacts: along the sphere's flight median {summary['along_median']:.2f} m/s, fleeing "

@@ -385,11 +385,27 @@ def test_contact_geometry_counts_throws_by_speed_at_throw_and_elevation():
     assert rates["by_elevation"] == {"-90-5": [1, 1.0], "25-90": [1, 0.0]}
 
 
-def test_contact_geometry_averages_the_run_figures_over_seeds():
+def test_contact_geometry_pools_the_run_figures_over_seeds():
+    from fly360.bench.metrics import success_interval
+
     geometry = _load_bench_script("contact_geometry")
-    per_seed = [{"seed": 0, "ct": 0.1, "tracking_error": 1.0, "mean_speed": 0.5},
-                {"seed": 1, "ct": 0.3, "tracking_error": 2.0, "mean_speed": 1.5}]  # fmt: skip
-    assert geometry.seed_means(per_seed) == {"ct_mean": 0.2, "tracking_error_mean": 1.5, "mean_speed_mean": 1.0}
+
+    def trial(collided: bool, collision_time: float, tracking_error: float, mean_speed: float) -> dict:
+        return {"collided": collided, "collision_time": collision_time, "collisions": int(collided),
+                "tracking_error": tracking_error, "min_clearance": 0.5, "mean_speed": mean_speed,
+                "jerk_rms": 1.0}  # fmt: skip
+
+    seed_0 = [trial(True, 0.3, 1.0, 0.5), trial(False, 0.0, 1.0, 0.5)]  # CT 0.15 s, 1.0 m, 0.5 m/s
+    seed_1 = [trial(True, 0.2, 2.0, 1.5), trial(True, 0.4, 2.0, 1.5), trial(False, 0.0, 2.0, 1.5),
+              trial(False, 0.0, 2.0, 1.5)]  # fmt: skip
+    figures = geometry.pooled_figures(seed_0 + seed_1)
+    # every trial weighs the same, whichever seed it came from (the mean of the two seeds' tracking errors would
+    # be 1.5 m): 3 of 6 trials hit, CT (0.3 + 0.2 + 0.4) / 6
+    assert figures["successes"] == 3 and figures["trials"] == 6
+    assert figures["sr_interval95"] == [round(x, 3) for x in success_interval(3, 6)]
+    assert figures["ct_mean"] == pytest.approx(0.15)
+    assert figures["tracking_error_mean"] == pytest.approx(10 / 6, abs=1e-4)
+    assert figures["mean_speed_mean"] == pytest.approx(7 / 6, abs=1e-4)
 
 
 def test_single_throw_test_hovers_at_the_benchmark_hover_points_of_an_env():
