@@ -3,7 +3,12 @@
 Prints iterations/s, drone-steps/s (episodes x control steps per second) and the share of an iteration
 spent in each part: episode sampling (world generation), rendering, depth encoding (with the per-pixel
 depth noise), the rest of the simulation + losses, the network's forward and backward passes, and the
-optimiser. The design target is simulation + rendering + losses under 15% of an iteration. Also printed:
+optimiser. The design target is simulation + rendering + losses under 15% of an iteration. The rest of the
+simulation + losses is split further (``sim_parts``: dynamics, thrown spheres, observation, clearance, loss,
+dt draw, scene motion, target velocity, and what none of them covers), forward passes only: their backward is
+inside the network's backward, which autograd runs as one pass. On CPU one more iteration, profiled, splits that
+pass by the forward op behind each node (``sim_backward_share``; ``sim_render_loss_share_with_backward`` adds it
+to the first figure). Also printed:
 the share the policy's input alone takes (worlds, rendering and encoding: what is left if the rest of the
 simulation cost nothing), a floor under the first figure for the preset's image size and noise.
 
@@ -29,6 +34,7 @@ length). ``scripts/gpu-check.sh`` runs it that way.
 from __future__ import annotations
 
 import argparse
+import bisect
 import json
 import tempfile
 import time
@@ -37,14 +43,30 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch.profiler import ProfilerActivity, profile, record_function
 
 import fly360.control as control_mod
+import fly360.train.rollout as rollout_mod
 import fly360.train.trainer as trainer_mod
-from fly360.policies import encode_depth
+from fly360.control import Situation
+from fly360.scene.primitives import SceneBatch
 from fly360.train.config import preset
-from fly360.train.episodes import sample_episodes, to_device
+from fly360.train.episodes import TrainingLauncher, sample_episodes, to_device
 from fly360.train.rollout import run_rollout
 from fly360.train.trainer import Trainer, build_policy, set_threads
+
+# the parts of "sim_and_losses" timed on their own: (owner, attribute, part); forward calls only
+SIM_PARTS = (
+    (rollout_mod, "step", "dynamics"),
+    (TrainingLauncher, "update", "thrown_spheres"),
+    (Situation, "observation", "observation"),
+    (rollout_mod, "batched_clearance", "clearance"),
+    (rollout_mod, "thrown_path_clearance", "clearance"),
+    (rollout_mod, "rollout_loss", "loss"),
+    (rollout_mod, "sample_dt", "dt_draw"),
+    (SceneBatch, "moved", "scene_motion"),
+    (rollout_mod, "target_velocity", "target_velocity"),
+)
 
 
 def synchronizer(device: str):
@@ -53,22 +75,28 @@ def synchronizer(device: str):
 
 
 class Timers:
+    """Wall-clock per named part. A timed call inside another timed call counts for the outer one only, so
+    the parts never overlap and their sum is at most the wall-clock."""
+
     def __init__(self, device: str = "cpu") -> None:
         self.total: dict[str, float] = defaultdict(float)
         self.in_backward = False
+        self.depth = 0
         self.sync = synchronizer(device)
 
     def wrap(self, name: str, fn, skip_in_backward: bool = False):
         def timed(*args, **kwargs):
-            if skip_in_backward and self.in_backward:
+            if (skip_in_backward and self.in_backward) or self.depth:
                 return fn(*args, **kwargs)
             self.sync()
+            self.depth += 1
             t0 = time.perf_counter()
             try:
                 return fn(*args, **kwargs)
             finally:
                 self.sync()
                 self.total[name] += time.perf_counter() - t0
+                self.depth -= 1
 
         return timed
 
@@ -85,8 +113,11 @@ def measure(name: str, iterations: int, device: str = "cpu", **changes) -> dict:
         tr.controller.perceive = timers.wrap("render", tr.controller.perceive)
         tr.policy.forward = timers.wrap("network_forward", tr.policy.forward, skip_in_backward=True)
         tr.optimizer.step = timers.wrap("optimizer", tr.optimizer.step)
-        trainer_mod.sample_episodes = timers.wrap("episodes", sample_episodes)
-        control_mod.encode_depth = timers.wrap("encode_depth", encode_depth)
+        patches = [(trainer_mod, "sample_episodes", "episodes"), (control_mod, "encode_depth", "encode_depth")]
+        patches += [(owner, attr, f"sim:{part}") for owner, attr, part in SIM_PARTS]
+        originals = [(owner, attr, owner.__dict__[attr]) for owner, attr, _ in patches]
+        for owner, attr, part in patches:
+            setattr(owner, attr, timers.wrap(part, owner.__dict__[attr]))
         original_backward = torch.Tensor.backward
 
         def backward(self, *a, **k):
@@ -112,10 +143,14 @@ def measure(name: str, iterations: int, device: str = "cpu", **changes) -> dict:
             wall = time.perf_counter() - t0
         finally:
             torch.Tensor.backward = original_backward
-            trainer_mod.sample_episodes = sample_episodes
-            control_mod.encode_depth = encode_depth
-    parts = dict(timers.total)
+            for owner, attr, fn in originals:
+                setattr(owner, attr, fn)
+        timed = dict(timers.total)
+        outside = backward_outside_network(tr) if device == "cpu" else None
+    parts = {k: v for k, v in timed.items() if not k.startswith("sim:")}
+    sim_parts = {k[4:]: v for k, v in timed.items() if k.startswith("sim:")}
     parts["sim_and_losses"] = wall - sum(parts.values())
+    sim_parts["other"] = parts["sim_and_losses"] - sum(sim_parts.values())
     shares = {k: round(v / wall, 4) for k, v in sorted(parts.items())}
     inputs = shares["episodes"] + shares["render"] + shares["encode_depth"]
     overhead = inputs + shares["sim_and_losses"]
@@ -124,9 +159,58 @@ def measure(name: str, iterations: int, device: str = "cpu", **changes) -> dict:
         "policy": cfg.policy_overrides or "paper (64x128, hidden 256)", "iterations": iterations,
         "iterations_per_s": round(iterations / wall, 4),
         "drone_steps_per_s": round(iterations * cfg.batch_size * cfg.rollout_steps / wall, 1),
-        "shares": shares, "sim_render_loss_share": round(overhead, 4),
+        "shares": shares, "sim_parts": {k: round(v / wall, 4) for k, v in sorted(sim_parts.items())},
+        "sim_render_loss_share": round(overhead, 4),
         "input_only_share": round(inputs / (1.0 - shares["sim_and_losses"]), 4),
+        **({} if outside is None else {
+            "sim_backward_share": round(outside * shares["network_backward"], 4),
+            "sim_render_loss_share_with_backward": round(overhead + outside * shares["network_backward"], 4),
+        }),
     }  # fmt: skip
+
+
+_NET_LABEL = "fly360.policy.forward"
+_BACKWARD_NODE = "autograd::engine::evaluate_function"
+
+
+def backward_outside_network(tr: Trainer) -> float:
+    """The part of one training iteration's backward pass spent outside the network: in the autograd nodes of the
+    dynamics, observation and losses (CPU only).
+
+    From the profiler: every backward node carries the sequence number of the forward op that recorded it, and a
+    forward op is the network's if it ran inside ``policy.forward``; nodes without one (the parameters' gradient
+    accumulation) count as the network's. The profiler's cost per event weighs most on the simulation's many
+    small nodes, so the figure errs high.
+    """
+    forward = tr.policy.forward
+
+    def labelled(*args, **kwargs):
+        with record_function(_NET_LABEL):
+            return forward(*args, **kwargs)
+
+    tr.policy.forward = labelled
+    try:
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            tr.train_iteration()
+    finally:
+        tr.policy.forward = forward
+    events = sorted(prof.events(), key=lambda e: e.time_range.start)
+    spans = [(e.time_range.start, e.time_range.end) for e in events if e.name == _NET_LABEL]
+    starts = [start for start, _ in spans]
+
+    def in_network(t: float) -> bool:
+        i = bisect.bisect_right(starts, t) - 1
+        return i >= 0 and t <= spans[i][1]
+
+    in_net: dict[int, bool] = {}  # forward op's sequence number -> recorded by the network
+    seconds = {True: 0.0, False: 0.0}
+    for e in events:
+        if e.name.startswith(_BACKWARD_NODE):
+            seconds[in_net.get(e.sequence_nr, True)] += e.time_range.elapsed_us()
+        elif e.sequence_nr >= 0:
+            in_net.setdefault(e.sequence_nr, in_network(e.time_range.start))
+    total = seconds[True] + seconds[False]
+    return seconds[False] / total if total > 0 else 0.0
 
 
 def paper_on_gpu(batch: int, steps: int) -> dict:
@@ -242,7 +326,11 @@ def main() -> None:
     for r in results:
         print(f"{r['preset']:6s} B={r['batch']:3d} T={r['rollout_steps']:4d}: {r['iterations_per_s']:.3f} it/s, "
               f"{r['drone_steps_per_s']:.0f} drone-steps/s, sim+render+losses {100 * r['sim_render_loss_share']:.1f}% "
-              f"(input alone, the rest free: {100 * r['input_only_share']:.1f}%)  {r['shares']}")  # fmt: skip
+              f"(input alone, the rest free: {100 * r['input_only_share']:.1f}%)  {r['shares']}\n"
+              f"  sim + losses by part: {r['sim_parts']}")  # fmt: skip
+        if "sim_backward_share" in r:
+            print(f"  with their backward ({100 * r['sim_backward_share']:.1f}%, counted in network_backward above): "
+                  f"sim+render+losses {100 * r['sim_render_loss_share_with_backward']:.1f}%")  # fmt: skip
     full = saved_bytes_per_drone_step(False)
     ckpt = saved_bytes_per_drone_step(True)
     drone_steps = 64 * 600

@@ -507,10 +507,19 @@ def test_train_step_bench_splits_an_iteration_into_parts_that_add_up_and_restore
     import fly360.control as control
     import fly360.train.trainer as trainer
 
-    encode, sample = control.encode_depth, trainer.sample_episodes
-    r = _load_bench_script("train_step").measure("tiny", 1)
-    assert control.encode_depth is encode and trainer.sample_episodes is sample
+    bench = _load_bench_script("train_step")
+    patched = [(trainer, "sample_episodes"), (control, "encode_depth")] + [(o, a) for o, a, _ in bench.SIM_PARTS]
+    before = [o.__dict__[a] for o, a in patched]
+    r = bench.measure("tiny", 1)
+    assert r["preset"] == "tiny" and [o.__dict__[a] for o, a in patched] == before
     shares = r["shares"]
+    sim = r["sim_parts"]  # the split of sim_and_losses: every part ran, none counted twice or inside another part
+    assert {part for _, _, part in bench.SIM_PARTS} | {"other"} == set(sim)
+    assert all(v > 0 for v in sim.values())
+    assert 0 < r["sim_backward_share"] < shares["network_backward"]  # the dynamics' and losses' nodes, not all
+    assert r["sim_render_loss_share_with_backward"] == pytest.approx(
+        r["sim_render_loss_share"] + r["sim_backward_share"], abs=1e-3
+    )
     parts = {"episodes", "render", "encode_depth", "network_forward", "network_backward", "sim_and_losses"}
     assert parts <= set(shares)
     assert all(v > 0 for k, v in shares.items() if k != "optimizer")
