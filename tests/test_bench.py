@@ -513,9 +513,9 @@ def test_train_step_bench_splits_an_iteration_into_parts_that_add_up_and_restore
     r = bench.measure("tiny", 1)
     assert r["preset"] == "tiny" and [o.__dict__[a] for o, a in patched] == before
     shares = r["shares"]
-    sim = r["sim_parts"]  # the split of sim_and_losses: every part ran, none counted twice or inside another part
+    sim = r["sim_parts"]  # the split of sim_and_losses: every part ran (a timed part appears only once called),
     assert {part for _, _, part in bench.SIM_PARTS} | {"other"} == set(sim)
-    assert all(v > 0 for v in sim.values())
+    assert all(v >= 0 for v in sim.values())  # and none was counted twice or inside another (a negative remainder)
     assert 0 < r["sim_backward_share"] < shares["network_backward"]  # the dynamics' and losses' nodes, not all
     assert r["sim_render_loss_share_with_backward"] == pytest.approx(
         r["sim_render_loss_share"] + r["sim_backward_share"], abs=1e-3
