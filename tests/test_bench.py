@@ -503,6 +503,17 @@ def test_train_step_bench_times_both_sphereconv_paths_and_restores_the_csr_one()
     assert set(paths["ms_per_step"]) == {"gather", "csr"} and paths["csr_speedup"] > 0
 
 
+def test_train_step_timers_count_a_nested_timed_call_for_the_outer_part_only():
+    import time
+
+    timers = _load_bench_script("train_step").Timers()
+    inner = timers.wrap("inner", lambda: time.sleep(0.05))
+    outer = timers.wrap("outer", lambda: (time.sleep(0.05), inner()))
+    outer()
+    inner()  # counted twice, inner would hold at least 0.1 s
+    assert timers.total["outer"] >= 0.1 and 0.05 <= timers.total["inner"] < 0.1
+
+
 def test_train_step_bench_splits_an_iteration_into_parts_that_add_up_and_restores_what_it_timed():
     import fly360.control as control
     import fly360.train.trainer as trainer
