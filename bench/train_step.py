@@ -55,7 +55,9 @@ from fly360.train.episodes import TrainingLauncher, sample_episodes, to_device
 from fly360.train.rollout import run_rollout
 from fly360.train.trainer import Trainer, build_policy, set_threads
 
-# the parts of "sim_and_losses" timed on their own: (owner, attribute, part); forward calls only
+# module- and class-level functions timed as parts of an iteration: (owner, attribute, part)
+INPUT_PARTS = ((trainer_mod, "sample_episodes", "episodes"), (control_mod, "encode_depth", "encode_depth"))
+# the parts of "sim_and_losses" timed on their own; forward calls only
 SIM_PARTS = (
     (rollout_mod, "step", "dynamics"),
     (TrainingLauncher, "update", "thrown_spheres"),
@@ -113,8 +115,7 @@ def measure(name: str, iterations: int, device: str = "cpu", **changes) -> dict:
         tr.controller.perceive = timers.wrap("render", tr.controller.perceive)
         tr.policy.forward = timers.wrap("network_forward", tr.policy.forward, skip_in_backward=True)
         tr.optimizer.step = timers.wrap("optimizer", tr.optimizer.step)
-        patches = [(trainer_mod, "sample_episodes", "episodes"), (control_mod, "encode_depth", "encode_depth")]
-        patches += [(owner, attr, f"sim:{part}") for owner, attr, part in SIM_PARTS]
+        patches = [*INPUT_PARTS, *((owner, attr, f"sim:{part}") for owner, attr, part in SIM_PARTS)]
         originals = [(owner, attr, owner.__dict__[attr]) for owner, attr, _ in patches]
         for owner, attr, part in patches:
             setattr(owner, attr, timers.wrap(part, owner.__dict__[attr]))

@@ -515,11 +515,8 @@ def test_train_step_timers_count_a_nested_timed_call_for_the_outer_part_only():
 
 
 def test_train_step_bench_splits_an_iteration_into_parts_that_add_up_and_restores_what_it_timed():
-    import fly360.control as control
-    import fly360.train.trainer as trainer
-
     bench = _load_bench_script("train_step")
-    patched = [(trainer, "sample_episodes"), (control, "encode_depth")] + [(o, a) for o, a, _ in bench.SIM_PARTS]
+    patched = [(o, a) for o, a, _ in (*bench.INPUT_PARTS, *bench.SIM_PARTS)]
     before = [o.__dict__[a] for o, a in patched]
     r = bench.measure("tiny", 1)
     assert r["preset"] == "tiny" and [o.__dict__[a] for o, a in patched] == before
