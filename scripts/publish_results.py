@@ -9,7 +9,9 @@ method's new runs can replace its rows in the published tables:
 Writes ``OUT/tables.md`` (every method beside the paper's figures, via
 ``fly360.bench.tables``), ``OUT/suite.json`` (the merged summaries) and ``OUT/<method>/<setting>.json`` (each
 run's ``results.json``: setting, seeds, summary, every episode's metrics). Later inputs win for a method
-that appears twice.
+that appears twice. Rows of settings the suite no longer has (a task whose definition changed, e.g. the
+follow task's default obstacles) are dropped, and their files removed from OUT, so the tables show only the
+current suite.
 """
 
 from __future__ import annotations
@@ -19,8 +21,15 @@ import json
 import shutil
 from pathlib import Path
 
+from fly360.bench.protocol import Setting
+from fly360.bench.suites import SUITES
 from fly360.bench.tables import write_tables
 from fly360.outputs import output_dir
+
+
+def current_labels(suite: str) -> set[str]:
+    """The run labels of the suite as it is defined now."""
+    return {Setting(e.spec, depth_noise=e.depth_noise).label() for e in SUITES[suite]()}
 
 
 def merge(suite: str, sources: list[Path]) -> tuple[dict, dict[tuple[str, str], Path]]:
@@ -41,6 +50,10 @@ def merge(suite: str, sources: list[Path]) -> tuple[dict, dict[tuple[str, str], 
             if not run.is_file():
                 raise SystemExit(f"{src}: no results for {row['method']} {row['label']} ({run.name} missing)")
             runs[key] = run
+    labels = current_labels(suite)
+    for key in [k for k in rows if k[1] not in labels]:
+        print(f"dropped {key[0]} {key[1]}: not a setting of the {suite!r} suite any more")
+        del rows[key], runs[key]
     methods = list(dict.fromkeys(method for method, _ in rows))
     merged = {"suite": suite, **meta, "methods": methods, "runs": list(rows.values()), "depth": None,
               "depth_checkpoint": None, "wall_s": sum(r["wall_s"] for r in rows.values())}  # fmt: skip
@@ -61,6 +74,9 @@ def main() -> None:
         target = output_dir(args.out / method) / f"{label}.json"
         if path.resolve() != target.resolve():  # publishing over a source folder keeps its files
             shutil.copyfile(path, target)
+    for stale in args.out.glob("*/*.json"):
+        if (stale.parent.name, stale.stem) not in runs:
+            stale.unlink()
     print(f"{len(runs)} runs of {', '.join(doc['methods'])} -> {args.out}/tables.md")
 
 

@@ -153,6 +153,40 @@ def test_cli_bench_writes_results_and_replay_plots(tmp_path, capsys):
     assert (tmp_path / "ep.gif").stat().st_size > 0
 
 
+def test_cli_follow_offset_is_recorded_and_a_trial_plots_from_above(tmp_path, capsys):
+    out = tmp_path / "f"
+    argv = ["bench", "--method", "no-avoid", "--task", "follow", "--env", "forest", "--offset", "4,-1",
+            "--trials", "2", "--duration", "3", "--out", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["setting"]["offset"] == [4.0, -1.0] and doc["setting"]["objects"] == 2
+    assert doc["setting"]["label"] == "follow-forest-k2-s1.5-o4_-1"
+    assert doc["layouts"][0]["offset"] == [4.0, -1.0] and doc["layouts"][0]["kind"] == "walk"
+    assert "offset=4,-1 m" in doc["line"]
+    assert main(["replay", str(out), "--episode", "1", "--out", str(tmp_path / "top.png")]) == 0
+    assert (tmp_path / "top.png").stat().st_size > 10_000
+    capsys.readouterr()
+    assert main(["bench", "--method", "oracle", "--task", "hover", "--offset", "5", "--out", str(tmp_path / "h")]) == 2
+    assert "follow task only" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["bench", "--method", "oracle", "--task", "follow", "--offset", "5,x", "--out", str(tmp_path / "h")])
+
+
+def test_cli_suite_runs_only_the_tasks_asked_for(tmp_path, capsys):
+    argv = ["bench", "--suite", "paper", "--methods", "no-avoid", "--tasks", "follow", "--trials", "1",
+            "--duration", "0.4", "--out", str(tmp_path)]  # fmt: skip
+    assert main(argv) == 0
+    doc = json.loads((tmp_path / "suite.json").read_text())
+    assert doc["tasks"] == ["follow"] and [r["label"] for r in doc["runs"]] == [
+        "follow-forest-k2-s1.5",
+        "follow-forest-k2-s3",
+        "follow-factory-k2-s1.5",
+        "follow-factory-k2-s3",
+    ]
+    assert main([*argv[:5], "--tasks", "orbit", *argv[7:]]) == 2
+    assert "no orbit settings" in capsys.readouterr().err
+
+
 def test_cli_suite_writes_tables_beside_the_paper(tmp_path):
     argv = ["bench", "--suite", "obstacle-size", "--methods", "no-avoid", "--trials", "1", "--duration", "0.4",
             "--out", str(tmp_path)]  # fmt: skip
@@ -492,6 +526,26 @@ def test_publishing_one_methods_new_runs_over_published_results_replaces_only_it
         for path in (published / method).glob("*.json"):
             assert (pub / method / path.name).read_bytes() == path.read_bytes()
     assert (pub / "tables.md").read_text() != (published / "tables.md").read_text()  # the 7/10 shows
+
+
+def test_publishing_drops_settings_the_suite_no_longer_has(tmp_path, monkeypatch, capsys) -> None:
+    import shutil
+    import sys
+    from pathlib import Path
+
+    publish = _load_bench_script("publish_results", "scripts")
+    pub = tmp_path / "pub"
+    shutil.copytree(Path(__file__).parents[1] / "docs" / "results" / "obstacle-size", pub)
+    suite = json.loads((pub / "suite.json").read_text())
+    row = next(r for r in suite["runs"] if r["method"] == "oracle")
+    stale = {**row, "label": "hover-park-k6-s5-r0.7"}
+    (pub / "suite.json").write_text(json.dumps({**suite, "runs": [*suite["runs"], stale]}))
+    shutil.copyfile(pub / "oracle" / f"{row['label']}.json", pub / "oracle" / "hover-park-k6-s5-r0.7.json")
+    monkeypatch.setattr(sys, "argv", ["publish_results.py", "obstacle-size", str(pub), "--out", str(pub)])
+    publish.main()
+    assert "dropped oracle hover-park-k6-s5-r0.7" in capsys.readouterr().out
+    merged = json.loads((pub / "suite.json").read_text())
+    assert len(merged["runs"]) == len(suite["runs"]) and not (pub / "oracle" / "hover-park-k6-s5-r0.7.json").exists()
 
 
 def test_train_step_bench_times_both_sphereconv_paths_and_restores_the_csr_one():

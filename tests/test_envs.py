@@ -3,6 +3,7 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 from gymnasium.utils.env_checker import check_env
 
 import fly360.envs  # noqa: F401  (registers the ids)
@@ -61,3 +62,22 @@ def test_reward_penalises_flying_into_an_obstacle():
     env.reset(seed=2)
     down = sum(env.step(np.array([0.0, 0.0, -3.0], np.float32))[1] for _ in range(20))  # into the ground
     assert down < still
+
+
+def test_follow_env_takes_the_goal_offset():
+    env = gym.make("Fly360Follow-v0", duration=1.0, offset=(3.0, 1.0)).unwrapped
+    env.reset(seed=2)
+    batch = env.core.batch
+    assert batch.spec.offset == (3.0, 1.0)
+    h = batch.target_heading(batch.state.t)[0]
+    ahead = batch.target(batch.state.t)[0] + torch.tensor(
+        [3 * torch.cos(h) - torch.sin(h), 3 * torch.sin(h) + torch.cos(h), 0.0], dtype=torch.float64
+    )
+    assert torch.allclose(batch.state.p[0].double(), ahead, atol=1e-4)  # it starts at its goal
+    venv = gym.make_vec(
+        "Fly360Follow-v0", num_envs=2, vectorization_mode="vector_entry_point", duration=0.4, offset=(0.0, 2.0)
+    )
+    venv.reset(seed=0)
+    assert venv.unwrapped.core.batch.spec.offset == (0.0, 2.0)
+    with pytest.raises(Exception, match="follow task only"):
+        gym.make("Fly360Hover-v0", offset=(1.0, 0.0))

@@ -1,15 +1,18 @@
 """Task geometry: paths, launchers, the follower's target, the filming path, placement in user scenes."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 import torch
 
+from fly360.control import GoalTracker
 from fly360.errors import Fly360Error
 from fly360.scene.io import save_scene
 from fly360.scene.primitives import Box, Cylinder, Plane, Scene, SceneBatch
-from fly360.tasks import NoRoom, TaskBatch, TaskSpec
+from fly360.tasks import TASKS, Layout, NoRoom, TaskBatch, TaskSpec, follow
+from fly360.tasks import spec as spec_module
 from fly360.tasks.launcher import Launcher, LaunchSettings
 from fly360.tasks.paths import PathBatch, catmull_rom_loop, circle
 from fly360.tasks.placement import FreeSpace
@@ -107,12 +110,80 @@ def test_follow_target_moves_at_the_set_speed_on_a_free_path():
     space = FreeSpace(batch.worlds[0])
     path = batch.layouts[0].path
     assert space.segment_clear(path[:-1], path[1:], 0.79).all()
-    # The goal is 5 m of path behind the target.
-    for s in (0.0, 7.0):
-        goal = batch.path.at(torch.full((2,), 3.0 * s))[0]
-        target = batch.path.at(torch.full((2,), 3.0 * s + 5.0))[0]
-        assert (torch.linalg.norm(target - goal, dim=-1) <= 5.0 + 1e-6).all()
-        assert torch.allclose(batch.subject(torch.full((2,), s)).double(), target, atol=1e-5)
+    # The drone starts at the goal, 5 m in front of the target along its first piece, in free space.
+    start = batch.state.p.double()
+    first = torch.tensor(np.array([lay.path[1] - lay.path[0] for lay in batch.layouts]))
+    ahead = batch.subject(torch.zeros(2)).double() + 5.0 * first / torch.linalg.norm(first, dim=-1, keepdim=True)
+    assert torch.allclose(start, ahead, atol=1e-4)
+    assert (space.distance(batch.layouts[0].start[None]) >= 1.0).all()
+
+
+def _walk_batch(monkeypatch, walk: np.ndarray, offset=None, speed: float = 2.0) -> TaskBatch:
+    """A follow batch in an empty world whose target walks ``walk``."""
+
+    def fixed_walk(space, rng, spec):
+        return Layout(path=walk, closed=False, goal_speed=spec.speed, subject=None, offset=spec.offset,
+                      heading_lag=follow.HEADING_LAG, kind="walk")  # fmt: skip
+
+    monkeypatch.setitem(TASKS, "follow", replace(TASKS["follow"], layout=fixed_walk))
+    monkeypatch.setattr(spec_module, "_generated", lambda env, seed, density: Scene(name="open"))
+    return TaskBatch(TaskSpec("follow", "park", speed=speed, duration=30.0, offset=offset), 1, 0)
+
+
+@pytest.mark.parametrize("offset", [None, (5.0, 0.0), (3.0, -1.5)])
+def test_follow_goal_is_the_offset_in_the_targets_smoothed_heading_frame(monkeypatch, offset):
+    speed, lag = 2.0, follow.HEADING_LAG
+    fwd, left = offset or follow.OFFSET
+    # Straight walk along +y: the heading is pi/2 everywhere, the goal a fixed vector ahead of the target.
+    batch = _walk_batch(monkeypatch, np.array([[0.0, 0.0, 2.0], [0.0, 40.0, 2.0]]), offset, speed)
+    for t in (0.0, 1.3, 7.0):
+        goal = batch.goal(torch.tensor([t])).double()[0]
+        assert torch.allclose(goal, torch.tensor([-left, speed * t + fwd, 2.0], dtype=torch.float64), atol=1e-5)
+    # L-shaped walk: 10 m along +x, then along +y. After the corner (t = 5 s) the heading turns
+    # pi/2 (1 - exp(-(s - 10) / (speed lag))) and the goal swings round the target with it.
+    batch = _walk_batch(monkeypatch, np.array([[0.0, 0.0, 2.0], [10.0, 0.0, 2.0], [10.0, 30.0, 2.0]]), offset,
+                        speed)  # fmt: skip
+    for t in (0.0, 3.0, 5.0, 5.2, 5.6, 6.5, 9.0, 14.0):
+        s = speed * t
+        target = np.array([s, 0.0, 2.0]) if s <= 10 else np.array([10.0, s - 10.0, 2.0])
+        h = 0.0 if s <= 10 else math.pi / 2 * (1.0 - math.exp(-(s - 10.0) / (speed * lag)))
+        expected = target + [fwd * math.cos(h) - left * math.sin(h), fwd * math.sin(h) + left * math.cos(h), 0.0]
+        goal = batch.goal(torch.tensor([t])).double()[0].numpy()
+        assert np.allclose(goal, expected, atol=1e-4), (t, goal, expected)
+        assert batch.target_heading(torch.tensor([t]))[0].item() == pytest.approx(h, abs=1e-5)
+    # The corner is a short swing: a third of the turn in 0.4 s, 95% of it within 2 s.
+    h = [batch.target_heading(torch.tensor([5.0 + d]))[0].item() / (math.pi / 2) for d in (0.4, 2.0)]
+    assert 0.3 < h[0] < 0.8 and h[1] > 0.95
+
+
+def test_follow_yaw_faces_the_target_and_throws_by_default(monkeypatch):
+    spec = TaskSpec("follow", "forest", speed=1.5, duration=12.0)
+    assert spec.resolved().objects == 2 and spec.resolved().offset == follow.OFFSET
+    batch = TaskBatch(spec, 2, 0)
+    target = batch.subject(torch.zeros(2))
+    d = target - batch.state.p
+    assert torch.allclose(batch.state.yaw, torch.atan2(d[:, 1], d[:, 0]), atol=1e-5)
+    p = torch.tensor([[1.0, 2.0, 2.0], [-3.0, 0.5, 1.5]])
+    for t in (0.0, 4.0, 9.5):
+        tt = torch.full((2,), t)
+        d = batch.subject(tt) - p
+        assert torch.allclose(batch.yaw_command(p, tt), torch.atan2(d[:, 1], d[:, 0]), atol=1e-6)
+    tracker = GoalTracker()
+    while not batch.done:
+        batch.advance(*tracker.act(batch.situation()))
+    assert (batch.launcher.launches.sum(1) > 0).all()  # spheres thrown at the drone in every trial
+    assert TaskBatch(TaskSpec("follow", "forest", objects=0, duration=1.0), 1, 0).launcher.slots.shape[1] == 0
+
+
+def test_follow_start_that_is_blocked_is_refused(tmp_path):
+    # A 5 m wide corridor: the walk fits, but a goal 5 m to the target's left is always in a wall or outside.
+    walls = [Box((0.0, 4.5, 2.0), (30.0, 2.0, 2.0)), Box((0.0, -4.5, 2.0), (30.0, 2.0, 2.0))]
+    corridor = Scene(name="corridor", boxes=walls, bounds=(-30.0, 30.0, -2.4, 2.4))
+    save_scene(corridor, tmp_path / "corridor.json")
+    ahead = TaskBatch(TaskSpec("follow", scene_file=str(tmp_path / "corridor.json"), duration=5.0), 1, 0)
+    assert FreeSpace(corridor).distance(ahead.state.p.double().numpy())[0] >= 1.0  # 5 m ahead fits
+    with pytest.raises(NoRoom, match="corridor.*no room for the follow task's start.*5 m left of the target"):
+        TaskBatch(TaskSpec("follow", scene_file=str(tmp_path / "corridor.json"), offset=(0.0, 5.0)), 1, 0)
 
 
 def test_follow_walk_leaves_a_boxed_in_start_from_another_free_point():
@@ -171,7 +242,9 @@ def test_user_scene_with_room_and_without(tmp_path):
     "spec, match",
     [(TaskSpec("circle"), "unknown task"), (TaskSpec("hover", "moon"), "unknown env"),
      (TaskSpec("hover", objects=-1), "objects"), (TaskSpec("film", speed=float("nan")), "speed"),
-     (TaskSpec("hover", scene_file="/nonexistent/x.json"), "not found")],
+     (TaskSpec("hover", scene_file="/nonexistent/x.json"), "not found"),
+     (TaskSpec("hover", offset=(5.0, 0.0)), "follow task only"),
+     (TaskSpec("follow", offset=(float("nan"), 0.0)), "offset forward"), (TaskSpec("follow", offset=(1.0,)), "offset")],
 )  # fmt: skip
 def test_bad_specs_are_refused(spec, match):
     with pytest.raises(Fly360Error, match=match):

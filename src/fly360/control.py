@@ -8,7 +8,7 @@ the recurrent state; privileged reference controllers (benchmark) implement the 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Protocol
 
 import torch
@@ -18,8 +18,8 @@ from fly360.geometry import world_to_heading
 from fly360.policies import Policy, State, encode_depth
 from fly360.policies.base import NormalBank
 from fly360.render import render
-from fly360.scene.distance import nearest_obstacle
-from fly360.scene.primitives import SceneBatch
+from fly360.scene.distance import nearest_obstacle, signed_distance
+from fly360.scene.primitives import PAD_POSITION, SceneBatch
 from fly360.sim import DroneState, camera_pose, heading_velocity, observation
 from fly360.sim.views import target_velocity
 
@@ -202,6 +202,10 @@ class OracleSettings:
     damping: float = 4.0  # 1/s, on the velocity toward a near static obstacle
     max_acceleration: float = 12.0
     dodge_floor: float = 2.0  # below this height above the ground, dodges never point down
+    route: bool = True  # steer the goal velocity round static geometry (sampled straight flights)
+    route_horizon: float = 1.5  # s, look-ahead of each candidate flight
+    route_clearance: float = 0.5  # m, wanted gap between the drone's sphere and static geometry along it
+    route_steps: int = 6  # samples per candidate flight
 
 
 class OracleController:
@@ -225,7 +229,10 @@ class OracleController:
     def act(self, situation: Situation) -> tuple[Tensor, Tensor]:
         s, st, scenes = self.settings, situation.state, situation.scenes
         p, v = st.p, st.v
-        acc = s.gain * (target_velocity(st, situation.goal, situation.max_speed) - v)
+        wanted = target_velocity(st, situation.goal, situation.max_speed)
+        if s.route:
+            wanted = self.route(st, wanted, scenes)
+        acc = s.gain * (wanted - v)
 
         # Moving spheres: closest approach of the relative straight-line motion.
         valid, _, _ = scenes.masks()
@@ -271,3 +278,47 @@ class OracleController:
         norm = torch.linalg.norm(acc, dim=-1, keepdim=True)
         acc = acc * (s.max_acceleration / norm.clamp_min(1e-9)).clamp(max=1.0)
         return acceleration_command(st, acc, self.k)
+
+    def route(self, state: DroneState, wanted: Tensor, scenes: SceneBatch) -> Tensor:
+        """The candidate velocity ``(B, 3)`` nearest ``wanted`` whose flight keeps ``route_clearance`` from the
+        static geometry over ``route_horizon``; where none does, the one that keeps the largest gap.
+
+        Candidates turn ``wanted`` by up to 180 degrees in azimuth and 25 degrees in elevation, at its speed and
+        half of it, plus hovering in place. Each flight starts from the current velocity and relaxes to the
+        candidate with the tracking ``gain``, so a drone already heading into a tree sees that it must turn
+        early. Moving spheres are left to the dodge."""
+        s, p, v = self.settings, state.p, state.v
+        cand = _candidates(wanted)  # (B, C, 3)
+        tau = torch.linspace(s.route_horizon / s.route_steps, s.route_horizon, s.route_steps, dtype=p.dtype)
+        relax = ((1.0 - torch.exp(-s.gain * tau)) / s.gain)[None, None, :, None]
+        drift = (v[:, None] - cand)[:, :, None] * relax  # the velocity still relaxing toward the candidate
+        flight = p[:, None, None] + cand[:, :, None] * tau[None, None, :, None] + drift
+        b, c = cand.shape[:2]
+        gap = signed_distance(flight.reshape(b, -1, 3), _static(scenes)).reshape(b, c, -1).amin(-1) - self.drone_radius
+        cost = ((cand - wanted[:, None]) ** 2).sum(-1)
+        cost = torch.where(gap >= s.route_clearance, cost, 1e6 - gap.clamp(max=1e3))
+        return cand[torch.arange(b), cost.argmin(1)]
+
+
+_AZIMUTHS = torch.deg2rad(torch.tensor([0.0, 15, -15, 30, -30, 45, -45, 60, -60, 90, -90, 120, -120, 150, -150, 180]))
+_ELEVATIONS = torch.deg2rad(torch.tensor([0.0, 25.0, -25.0]))
+
+
+def _candidates(wanted: Tensor) -> Tensor:
+    """``(B, C, 3)`` velocities: ``wanted`` turned in azimuth and elevation, at full and half speed, and zero."""
+    speed = torch.linalg.norm(wanted, dim=-1)
+    heading = torch.atan2(wanted[:, 1], wanted[:, 0])
+    climb = torch.atan2(wanted[:, 2], torch.linalg.norm(wanted[:, :2], dim=-1))
+    az = heading[:, None, None] + _AZIMUTHS.to(wanted)[None, :, None]  # (B, A, 1)
+    el = (climb[:, None, None] + _ELEVATIONS.to(wanted)[None, None, :]).clamp(-1.2, 1.2)  # (B, 1, E)
+    unit = torch.stack([torch.cos(el) * torch.cos(az), torch.cos(el) * torch.sin(az),
+                        torch.sin(el).expand_as(az * el)], -1).reshape(wanted.shape[0], -1, 3)  # fmt: skip
+    full = unit * speed[:, None, None]
+    return torch.cat([wanted[:, None], full, 0.5 * full, torch.zeros_like(wanted[:, None])], 1)
+
+
+def _static(scenes: SceneBatch) -> SceneBatch:
+    """``scenes`` with every moving sphere parked out of the world."""
+    moving = scenes.sphere_velocity.abs().sum(-1, keepdim=True) > 1e-6
+    return replace(scenes, sphere_center=torch.where(moving, torch.full_like(scenes.sphere_center, PAD_POSITION),
+                                                     scenes.sphere_center))  # fmt: skip

@@ -24,6 +24,7 @@ from fly360.outputs import output_dir
 from fly360.scene.io import save_scene
 from fly360.sim import up_vector
 from fly360.tasks import TaskBatch, TaskSpec
+from fly360.tasks.follow import OFFSET as FOLLOW_OFFSET
 
 FORMAT = "fly360-bench-run"
 # The fast path's convolutions in the benchmark: fp32 on every CPU. Left to the host, they run in bf16 where
@@ -55,6 +56,8 @@ class Setting:
         parts = [s.task, s.env, f"k{s.objects}", f"s{s.speed:g}"]
         if s.radius != 0.3:
             parts.append(f"r{s.radius:g}")
+        if s.offset is not None and tuple(s.offset) != FOLLOW_OFFSET:
+            parts.append(f"o{s.offset[0]:g}_{s.offset[1]:g}")
         if self.depth_noise:
             parts.append(f"g{self.depth_noise:g}")
         if self.depth is not None:
@@ -66,6 +69,8 @@ class Setting:
         s = self.spec.resolved()
         what = "target" if s.task == "follow" else "obstacles"
         noise = f" gamma={self.depth_noise:g}" if self.depth_noise else ""
+        if s.offset is not None:
+            noise = f" offset={s.offset[0]:g},{s.offset[1]:g} m" + noise
         chain = f" depth={self.depth}" if self.depth is not None else ""
         if self.depth == "oracle" and self.oracle_noise == "realistic":
             chain += "-realistic"

@@ -48,7 +48,9 @@ def draw_world(ax, scene: Scene, layout: dict) -> None:
     path = np.array(layout["path"])
     if len(path) > 1:
         closed = np.concatenate([path, path[:1]]) if layout["closed"] else path
-        ax.plot(closed[:, 0], closed[:, 1], "--", color="royalblue", lw=1.0, label="goal path")
+        walker = layout.get("offset") is not None  # follow: the path is the target's, the goal rides ahead of it
+        ax.plot(closed[:, 0], closed[:, 1], "--", color="darkorange" if walker else "royalblue", lw=1.0,
+                label="target path" if walker else "goal path")  # fmt: skip
     else:
         ax.plot(path[0, 0], path[0, 1], "P", color="royalblue", ms=9, label="hover point")
     if layout["subject"] is not None:
@@ -97,6 +99,51 @@ def plot_run(run_dir: str | Path, out: str | Path) -> Path:
     fig.tight_layout()
     out = Path(out)
     fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
+
+
+def plot_trial(run_dir: str | Path, trial: int, out: str | Path) -> Path:
+    """Top-down picture of one trial: the world, the target's path (follow), the goal's path, the drone's track,
+    the thrown spheres that hit it (where they were) and each contact (red x)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle
+
+    doc, rec = _load(run_dir)
+    n = len(doc["episodes"])
+    if not 0 <= trial < n:
+        raise Fly360Error(f"--episode must be in 0..{n - 1} for {run_dir}, got {trial}")
+    scene, layout, ep = _scene(run_dir, trial), doc["layouts"][trial], doc["episodes"][trial]
+    p, goal, hit = rec["p"][:, trial], rec["goal"][:, trial], rec["hit"][:, trial]
+    fig, ax = plt.subplots(figsize=(7.5, 7.5))
+    draw_world(ax, scene, layout)
+    if len(layout["path"]) > 1:
+        ax.plot(goal[:, 0], goal[:, 1], "-", color="royalblue", lw=0.8, alpha=0.8, label="goal")
+    ax.plot(p[:, 0], p[:, 1], "-", color="black", lw=1.0, label="drone")
+    ax.plot(p[0, 0], p[0, 1], "o", color="black", ms=6, label="start")
+    onset = np.flatnonzero(contact_onsets(hit))
+    radius = float(doc["setting"]["radius"])
+    for k in onset:  # the thrown sphere nearest the drone at a contact, if it is the one that hit
+        balls = rec["obstacles"][k, trial]
+        if balls.size:
+            near = np.linalg.norm(balls - p[k], axis=-1)
+            j = int(near.argmin())
+            if near[j] < radius + float(doc["setting"]["drone_radius"]) + 0.3:
+                ax.add_patch(Circle(balls[j, :2], radius, facecolor="red", alpha=0.35, edgecolor="red"))
+    ax.plot(p[onset, 0], p[onset, 1], "x", color="red", ms=9, mew=2, label="contact")
+    _limits(ax, scene, np.concatenate([p, goal, np.array(layout["path"])[: len(p)]]), pad=2.0)
+    ax.legend(loc="upper right", fontsize=8)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    s = doc["setting"]
+    ax.set_title(f"{s['label']} {s['method']} trial {trial}: {ep['collisions']} contacts, CT "
+                 f"{ep['collision_time']:.2f} s, tracking error {ep['tracking_error']:.2f} m", fontsize=9)  # fmt: skip
+    fig.tight_layout()
+    out = Path(out)
+    fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
 

@@ -84,15 +84,24 @@ def _is_policy(directory: Path) -> bool:
 def run_suite(name: str, out: str | Path, *, checkpoints: str | Path | None = None, methods: list[str] | None = None,
               trials: int = 10, seed: int = 0, duration: float | None = None, fast_policy: bool = True,
               log: Callable[[str], None] = print, depth: str | None = None, depth_checkpoint: str | None = None,
-              depth_height: int | None = None, oracle_noise: str = "gaussian") -> dict:  # fmt: skip
+              depth_height: int | None = None, oracle_noise: str = "gaussian",
+              tasks: list[str] | None = None) -> dict:  # fmt: skip
     """Run suite ``name`` for the checkpoints under ``checkpoints`` and the references (or only ``methods``).
 
     Writes ``OUT/<method>/<setting>/`` run directories, ``OUT/suite.json`` (every summary) and
     ``OUT/tables.md`` (our figures beside the paper's). Depth-blind references run only at gamma 0.
     ``depth``: learned methods run the full RGB chain with that depth backend (references never see depth).
+    ``tasks``: run only the suite's settings of these tasks (e.g. re-measure the follow rows).
     """
     if name not in SUITES:
         raise Fly360Error(f"unknown suite {name!r} (one of {', '.join(SUITES)})")
+    entries = SUITES[name]()
+    if tasks is not None:
+        present = sorted({e.spec.task for e in entries})
+        unknown = [t for t in tasks if t not in present]
+        if unknown:
+            raise Fly360Error(f"suite {name!r} has no {', '.join(unknown)} settings (its tasks: {', '.join(present)})")
+        entries = [e for e in entries if e.spec.task in tasks]
     found = find_checkpoints(checkpoints)
     wanted = methods or [*found, *REFERENCES]
     for m in wanted:
@@ -103,7 +112,7 @@ def run_suite(name: str, out: str | Path, *, checkpoints: str | Path | None = No
              "oracle_noise": oracle_noise}  # fmt: skip
     rows, start = [], time.perf_counter()
     for method in wanted:
-        for entry in SUITES[name]():
+        for entry in entries:
             if method in REFERENCES and entry.depth_noise > 0:
                 continue
             setting = Setting(entry.spec, method, found.get(method), trials, seed, entry.depth_noise, fast_policy,
@@ -114,7 +123,8 @@ def run_suite(name: str, out: str | Path, *, checkpoints: str | Path | None = No
             rows.append({"method": method, "label": setting.label(), "depth_noise": entry.depth_noise,
                          "spec": result.batch.spec.to_dict(), "summary": result.summary,
                          "wall_s": round(result.wall_s, 3)})  # fmt: skip
-    doc = {"suite": name, "trials": trials, "seed": seed, "duration": duration, "methods": wanted, "runs": rows,
+    doc = {"suite": name, "trials": trials, "seed": seed, "duration": duration, "methods": wanted, "tasks": tasks,
+           "runs": rows,
            "depth": depth, "depth_checkpoint": depth_checkpoint,
            "wall_s": round(time.perf_counter() - start, 3)}  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)

@@ -98,7 +98,7 @@ def _world(cfg: SitlConfig):
     if cfg.start is not None:
         return scene, np.asarray(cfg.start, np.float64)
     rng = np.random.default_rng([cfg.seed, zlib.crc32(b"sitl")])
-    return scene, hover.layout(FreeSpace(scene), rng, 60.0, cfg.obstacle_speed).path[0]
+    return scene, hover.layout(FreeSpace(scene), rng).path[0]
 
 
 class Sitl:

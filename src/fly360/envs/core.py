@@ -35,8 +35,9 @@ class _Core:
 
     def __init__(self, task: str, num_envs: int, env: str, scene: str | None, objects: int | None,
                  speed: float | None, duration: float, rig: str, height: int, width: int,
-                 margin: float, terminate_on_collision: bool) -> None:  # fmt: skip
-        self.spec = TaskSpec(task, env, scene, objects, speed, duration=duration).resolved()
+                 margin: float, terminate_on_collision: bool,
+                 offset: tuple[float, float] | None = None) -> None:  # fmt: skip
+        self.spec = TaskSpec(task, env, scene, objects, speed, duration=duration, offset=offset).resolved()
         self.num_envs = num_envs
         self.rig = make_rig(rig, height, width)
         self.margin, self.terminate_on_collision = margin, terminate_on_collision
@@ -96,9 +97,11 @@ class Fly360Env(gym.Env):
 
     def __init__(self, task: str = "hover", env: str = "park", scene: str | None = None, objects: int | None = None,
                  speed: float | None = None, duration: float = 120.0, rig: str = "erp", height: int = 64,
-                 width: int = 128, margin: float = 0.2, terminate_on_collision: bool = False) -> None:  # fmt: skip
+                 width: int = 128, margin: float = 0.2, terminate_on_collision: bool = False,
+                 offset: tuple[float, float] | None = None) -> None:  # fmt: skip
+        """``offset``: follow only, the goal's (forward, left) metres in the target's heading frame (5, 0)."""
         self.core = _Core(task, 1, env, scene, objects, speed, duration, rig, height, width, margin,
-                          terminate_on_collision)  # fmt: skip
+                          terminate_on_collision, offset)  # fmt: skip
         self.observation_space = self.core.observation_space
         self.action_space = self.core.action_space
 
@@ -122,9 +125,9 @@ class Fly360VectorEnv(VectorEnv):
 
     def __init__(self, num_envs: int = 4, task: str = "hover", **kwargs: Any) -> None:
         keys = ("env", "scene", "objects", "speed", "duration", "rig", "height", "width", "margin",
-                "terminate_on_collision")  # fmt: skip
+                "terminate_on_collision", "offset")  # fmt: skip
         defaults = dict(env="park", scene=None, objects=None, speed=None, duration=120.0, rig="erp", height=64,
-                        width=128, margin=0.2, terminate_on_collision=False)  # fmt: skip
+                        width=128, margin=0.2, terminate_on_collision=False, offset=None)  # fmt: skip
         unknown = set(kwargs) - set(keys)
         if unknown:
             raise TypeError(f"Fly360VectorEnv got unknown options {sorted(unknown)}")

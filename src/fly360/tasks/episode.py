@@ -63,15 +63,17 @@ class TaskBatch:
         self.worlds: list[Scene] = [world(self.spec, s) for s in self.world_seeds]
         self.layouts: list[Layout] = [
             TASKS[self.spec.task].layout(
-                FreeSpace(w), np.random.default_rng([s, zlib.crc32(self.spec.task.encode())]),
-                self.spec.duration, float(self.spec.speed),
+                FreeSpace(w), np.random.default_rng([s, zlib.crc32(self.spec.task.encode())]), self.spec
             )
             for w, s in zip(self.worlds, self.world_seeds, strict=True)
-        ]  # fmt: skip
+        ]
         self.static = SceneBatch.from_scenes(self.worlds)
         self.path = PathBatch.from_polylines([lay.path for lay in self.layouts], [lay.closed for lay in self.layouts])
         self.goal_speed = torch.tensor([lay.goal_speed for lay in self.layouts], dtype=torch.float64)
-        self.lead = torch.tensor([lay.target_lead for lay in self.layouts], dtype=torch.float64)
+        offsets = [lay.offset for lay in self.layouts]
+        # Follow: the goal rides on the target at a fixed offset in its smoothed heading frame.
+        self.offset = None if offsets[0] is None else torch.tensor(offsets, dtype=torch.float64)  # (B, 2)
+        self.heading_scale = self.layouts[0].heading_lag * self.layouts[0].goal_speed  # m of arc per heading lag
         subj = [lay.subject if lay.subject is not None else np.full(3, np.nan) for lay in self.layouts]
         self.fixed_subject = torch.tensor(np.array(subj), dtype=torch.float64)
         self.steps = int(round(self.spec.duration * RATE))
@@ -80,13 +82,27 @@ class TaskBatch:
         self.reset()
 
     # --- the task's moving parts -------------------------------------------------------------------------
+    def target(self, t: Tensor) -> Tensor:
+        """``(B, 3)`` float64: the point moving along the path at time ``t`` (the follow task's target)."""
+        return self.path.at(self.goal_speed * t.double())[0]
+
+    def target_heading(self, t: Tensor) -> Tensor:
+        """``(B,)`` float64: the target's smoothed heading (rad) at time ``t``."""
+        return self.path.heading(self.goal_speed * t.double(), self.heading_scale)
+
     def goal(self, t: Tensor) -> Tensor:
-        return self.path.at(self.goal_speed * t.double())[0].float()
+        target = self.target(t)
+        if self.offset is None:
+            return target.float()
+        h = self.target_heading(t)
+        c, s = torch.cos(h), torch.sin(h)
+        fwd, left = self.offset[:, 0], self.offset[:, 1]
+        shift = torch.stack([c * fwd - s * left, s * fwd + c * left, torch.zeros_like(h)], -1)
+        return (target + shift).float()
 
     def subject(self, t: Tensor) -> Tensor:
-        target = self.path.at(self.goal_speed * t.double() + self.lead)[0]
         fixed = self.fixed_subject
-        return torch.where(torch.isnan(fixed), target, fixed).float()
+        return torch.where(torch.isnan(fixed), self.target(t), fixed).float()
 
     def yaw_command(self, p: Tensor, t: Tensor) -> Tensor:
         d = self.subject(t) - p
@@ -105,7 +121,7 @@ class TaskBatch:
         self.generator = torch.Generator().manual_seed(self.torch_seed)
         self.launcher = Launcher(self.static, self.spec.launch_settings(), self.generator)
         self.scenes = self.launcher.scenes
-        start = torch.tensor(np.array([lay.start for lay in self.layouts]), dtype=torch.float32)
+        start = self.goal(torch.zeros(self.trials))
         yaw = self.yaw_command(start, torch.zeros(self.trials))
         self.state = reset(start, self.cfg, yaw=yaw, generator=self.generator)
         self.step_count = 0

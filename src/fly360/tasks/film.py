@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from fly360.tasks.layout import Layout
 from fly360.tasks.paths import catmull_rom_loop, circle
 from fly360.tasks.placement import FreeSpace, NoRoom
+
+if TYPE_CHECKING:
+    from fly360.tasks.spec import TaskSpec
 
 PATH_SPEED = 1.5  # m/s along the filming path
 PATH_CLEARANCE = 0.8  # m from the path to every obstacle
@@ -18,7 +23,7 @@ FLIGHT_HEIGHT = 2.0  # m above ground
 SUBJECT_HEIGHT = 1.0  # m above ground
 
 
-def layout(space: FreeSpace, rng: np.random.Generator, duration: float, speed: float) -> Layout:
+def layout(space: FreeSpace, rng: np.random.Generator, spec: TaskSpec | None = None) -> Layout:
     """An orbit around a subject when one fits in free space, else a spline loop; subjects are tried in turn."""
     z = float(np.clip(space.ground + FLIGHT_HEIGHT, *space.z_range))
     subjects = space.free_points(rng, SUBJECT_TRIES, 0.5, "the film subject", minimum=1)

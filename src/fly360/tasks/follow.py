@@ -1,23 +1,52 @@
-"""Dynamic target following: a target walks a random path through the clutter; keep 5 m behind it, facing it."""
+"""Dynamic target following: a target walks a random path through the clutter; the drone holds a rigid offset
+in the target's own heading frame (by default 5 m in front of it), facing it.
+
+The target's walk keeps clear of every obstacle (it is a walker), but the goal does not: at each turn of the
+walk the goal swings round with the target's smoothed heading and sweeps through whatever stands beside the
+path, so the drone has to stand off obstacles while it keeps as close to the goal as it safely can. Only the
+drone's start (the goal at time 0) must be free.
+"""
 
 from __future__ import annotations
+
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from fly360.tasks.layout import Layout
 from fly360.tasks.placement import FreeSpace, NoRoom
 
-OFFSET = 5.0  # m of path between the goal and the target
+if TYPE_CHECKING:
+    from fly360.tasks.spec import TaskSpec
+
+OFFSET = (5.0, 0.0)  # m, default goal in the target's heading frame: 5 m in front of it
+HEADING_LAG = 0.6  # s, time constant of the target heading the offset turns with (95% of a turn in 1.8 s)
+START_CLEARANCE = 1.0  # m from the drone's start to every obstacle
+WALK_TRIES = 16  # target walks drawn until one puts the drone's start in free space
 PATH_CLEARANCE = 0.8  # m from the target's path to every obstacle
 STEP = 4.0  # m per straight piece of the random walk
 CANDIDATES = 24  # headings tried per piece
 START_TRIES = 16  # other start points tried when the walk cannot leave the first one
 
 
-def layout(space: FreeSpace, rng: np.random.Generator, duration: float, speed: float) -> Layout:
-    """A random walk long enough for the whole episode; the goal starts at its beginning."""
-    walk = random_walk(space, rng, OFFSET + speed * duration + 2 * STEP)
-    return Layout(path=walk, closed=False, goal_speed=speed, subject=None, target_lead=OFFSET, kind="walk")
+def layout(space: FreeSpace, rng: np.random.Generator, spec: TaskSpec) -> Layout:
+    """A target walk long enough for the whole episode whose goal at time 0 (the drone's start) is free."""
+    offset = tuple(float(x) for x in (spec.offset if spec.offset is not None else OFFSET))
+    length = float(spec.speed) * float(spec.duration) + 2 * STEP
+    for _ in range(WALK_TRIES):
+        walk = random_walk(space, rng, length)
+        lay = Layout(path=walk, closed=False, goal_speed=float(spec.speed), subject=None, offset=offset,
+                     heading_lag=HEADING_LAG, kind="walk")  # fmt: skip
+        start = lay.start[None]
+        if space.distance(start)[0] >= START_CLEARANCE and space.inside(start, START_CLEARANCE)[0]:
+            return lay
+    raise NoRoom(
+        f"scene {space.scene.name!r} has no room for the follow task's start: the drone starts at the goal, "
+        f"{offset[0]:g} m ahead of and {offset[1]:g} m left of the target, and in {WALK_TRIES} target walks that "
+        f"point was never {START_CLEARANCE:g} m from every obstacle, "
+        f"{space.z_range[0] - space.ground:g}-{space.z_range[1] - space.ground:g} m above the ground and inside "
+        f"the bounds {tuple(round(b, 2) for b in space.bounds)} (try a smaller --offset)"
+    )
 
 
 def random_walk(space: FreeSpace, rng: np.random.Generator, length: float) -> np.ndarray:

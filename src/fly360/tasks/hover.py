@@ -2,17 +2,22 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from fly360.tasks.layout import Layout
 from fly360.tasks.placement import FreeSpace
+
+if TYPE_CHECKING:
+    from fly360.tasks.spec import TaskSpec
 
 HOVER_CLEARANCE = 1.0  # m from every obstacle to the hover point
 SUBJECT_DISTANCE = 5.0  # m from the hover point to the subject it faces
 PREFERRED_HEIGHT = 1.5  # m above ground: leave room to dodge down
 
 
-def layout(space: FreeSpace, rng: np.random.Generator, duration: float, speed: float) -> Layout:
+def layout(space: FreeSpace, rng: np.random.Generator, spec: TaskSpec | None = None) -> Layout:
     """A free hover point (preferably at least 1.5 m high) and a subject 5 m away at a random azimuth."""
     pts = space.free_points(rng, 8, HOVER_CLEARANCE, "a hover point", minimum=1)
     high = pts[pts[:, 2] >= space.ground + PREFERRED_HEIGHT]

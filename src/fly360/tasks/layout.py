@@ -12,30 +12,53 @@ import numpy as np
 class Layout:
     """One trial's geometry (numpy, world frame).
 
-    The goal moves along ``path`` at ``goal_speed`` (0: a fixed hover point). The yaw command points at
-    ``subject`` when given, else at the target, which runs ``target_lead`` metres of arc ahead of the goal.
+    A point moves along ``path`` at ``goal_speed`` (0: a fixed hover point). Without ``offset`` that point is
+    the goal. With ``offset`` it is a target (the follow task's walker): the goal is then rigidly attached to
+    the target, ``offset = (forward, lateral)`` metres in the target's heading frame (its smoothed heading,
+    ``heading_lag`` seconds), and the drone starts at the goal's first position. The yaw command points at
+    ``subject`` when given, else at the target.
     """
 
     path: np.ndarray  # (N, 3) vertices (a single vertex for hover)
     closed: bool
-    goal_speed: float
+    goal_speed: float  # m/s of the point moving along the path
     subject: np.ndarray | None  # (3,) fixed point to face
-    target_lead: float = 0.0
+    offset: tuple[float, float] | None = None  # m, goal in the target's heading frame (forward, left)
+    heading_lag: float = 0.0  # s, time constant of the target heading's first-order lag
     kind: str = ""  # "point", "walk", "orbit", "spline"
 
     @property
     def start(self) -> np.ndarray:
-        return np.asarray(self.path[0], np.float64)
+        """Where the drone starts: the goal at time 0."""
+        first = np.asarray(self.path[0], np.float64)
+        if self.offset is None:
+            return first
+        return first + offset_vector(self.offset, first_heading(self.path))
 
     def to_dict(self) -> dict:
         return {
             "kind": self.kind,
             "closed": self.closed,
             "goal_speed": self.goal_speed,
-            "target_lead": self.target_lead,
+            "offset": None if self.offset is None else [float(x) for x in self.offset],
+            "heading_lag": self.heading_lag,
             "subject": None if self.subject is None else [round(float(x), 4) for x in self.subject],
+            "start": [round(float(x), 4) for x in self.start],
             "path": np.round(self.path, 4).tolist(),
         }
+
+
+def first_heading(path: np.ndarray) -> float:
+    """Heading (rad) of the first piece of ``path`` that has a length in the plane (0 if none has)."""
+    d = np.diff(np.asarray(path, np.float64)[:, :2], axis=0)
+    moving = np.flatnonzero(np.abs(d).sum(1) > 1e-9)
+    return float(math.atan2(d[moving[0], 1], d[moving[0], 0])) if len(moving) else 0.0
+
+
+def offset_vector(offset: tuple[float, float], heading: float) -> np.ndarray:
+    """World-frame ``(3,)`` vector of ``(forward, left)`` metres in a frame with yaw ``heading``."""
+    c, s = math.cos(heading), math.sin(heading)
+    return np.array([c * offset[0] - s * offset[1], s * offset[0] + c * offset[1], 0.0])
 
 
 def heading_to(frm: np.ndarray, to: np.ndarray) -> float:

@@ -7,6 +7,7 @@ A point moving with ``s = speed * t`` therefore moves at exactly ``speed`` along
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -61,6 +62,33 @@ class PathBatch:
         tangent = (p1 - p0) / seg[:, None]
         tangent = torch.where((a1 - a0)[:, None] > 1e-12, tangent, torch.zeros_like(tangent))
         return p0 + frac[:, None] * (p1 - p0), tangent
+
+    def heading(self, s: Tensor, length_scale: float) -> Tensor:
+        """Smoothed heading (rad, about world z) ``(B,)`` float64 of a point at arc length ``s`` ``(B,)``.
+
+        The heading of the piece under the point, passed through a first-order lag over arc length with
+        ``length_scale`` metres (a lag of ``tau`` seconds at speed ``c`` is ``c * tau``): after a corner at arc
+        ``s_k`` that turns by ``delta_k``, the heading has turned by ``delta_k * (1 - exp(-(s - s_k) / length_scale))``.
+        Turns are taken in (-pi, pi] and accumulated, so the heading is continuous. ``length_scale`` 0 gives the
+        pieces' own headings. Open paths only (a clamped ``s``, as :meth:`at`).
+        """
+        s = torch.as_tensor(s, dtype=torch.float64).expand(self.batch_size).clamp(min=0.0).minimum(self.length)
+        seg = torch.diff(self.points, dim=1)  # (B, N-1, 3)
+        raw = torch.atan2(seg[..., 1], seg[..., 0])
+        real = torch.linalg.norm(seg[..., :2], dim=-1) > 1e-9
+        # A zero-length piece (padding, a repeated vertex) keeps the heading of the piece before it.
+        index = torch.where(real, torch.arange(raw.shape[1]).expand_as(raw), torch.zeros_like(raw, dtype=torch.long))
+        index = torch.cummax(index, dim=1).values
+        raw = torch.gather(raw, 1, index)
+        turn = torch.remainder(torch.diff(raw, dim=1) + math.pi, 2 * math.pi) - math.pi  # (B, N-2)
+        corner = self.arc[:, 1:-1]  # arc length at each inner vertex
+        passed = (s[:, None] - corner).clamp(min=0.0)
+        if length_scale > 0:
+            share = 1.0 - torch.exp(-passed / length_scale)
+        else:
+            share = (passed > 0).double()
+        share = torch.where(s[:, None] > corner, share, torch.zeros_like(share))
+        return raw[:, 0] + (turn * share).sum(1)
 
 
 def catmull_rom_loop(control: np.ndarray, samples_per_segment: int = 16) -> np.ndarray:

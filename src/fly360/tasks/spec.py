@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+import numbers
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -17,7 +19,7 @@ from fly360.tasks.launcher import LaunchSettings
 from fly360.tasks.layout import Layout
 from fly360.tasks.placement import FreeSpace
 
-LayoutFn = Callable[[FreeSpace, np.random.Generator, float, float], Layout]
+LayoutFn = Callable[[FreeSpace, np.random.Generator, "TaskSpec"], Layout]  # (free space, rng, resolved spec)
 
 
 @dataclass(frozen=True)
@@ -33,7 +35,7 @@ class TaskDef:
 
 TASKS: dict[str, TaskDef] = {
     "hover": TaskDef(hover.layout, 3, 2.5, "obstacle speed", "drone", (-5.0, 40.0)),
-    "follow": TaskDef(follow.layout, 0, 1.5, "target speed", "drone", (-5.0, 40.0), obstacle_speed=2.5),
+    "follow": TaskDef(follow.layout, 2, 1.5, "target speed", "drone", (-5.0, 40.0), obstacle_speed=2.5),
     "film": TaskDef(film.layout, 3, 3.0, "obstacle speed", "path", (-5.0, 15.0)),
 }
 ENVS = EVAL_ENVS
@@ -51,6 +53,7 @@ class TaskSpec:
     radius: float = 0.3  # launched sphere radius (m)
     duration: float = 120.0  # s
     density: float = 1.0  # procedural world density
+    offset: tuple[float, float] | None = None  # follow: goal (forward, left) m in the target's heading frame
 
     def resolved(self) -> TaskSpec:
         """Validated copy with defaults filled in; bad values raise :class:`Fly360Error`."""
@@ -64,6 +67,7 @@ class TaskSpec:
             objects=d.default_objects if self.objects is None else self.objects,
             speed=d.default_speed if self.speed is None else self.speed,
             env="file" if self.scene_file is not None else self.env,
+            offset=_offset(self),
         )
         if isinstance(spec.objects, bool) or not isinstance(spec.objects, int) or not 0 <= spec.objects <= 64:
             raise Fly360Error(f"objects must be an integer in 0..64, got {spec.objects!r}")
@@ -85,7 +89,26 @@ class TaskSpec:
         return LaunchSettings(int(self.objects), float(self.radius), float(speed), elevation=d.elevation)
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        d = asdict(self)
+        d["offset"] = None if self.offset is None else list(self.offset)
+        return d
+
+
+def _offset(spec: TaskSpec) -> tuple[float, float] | None:
+    """The follow task's offset (default :data:`follow.OFFSET`); other tasks take none."""
+    if spec.task != "follow":
+        if spec.offset is not None:
+            raise Fly360Error(f"offset applies to the follow task only, not {spec.task!r}")
+        return None
+    if spec.offset is None:
+        return follow.OFFSET
+    values = tuple(spec.offset)
+    if len(values) != 2:
+        raise Fly360Error(f"offset must be (forward, lateral) in metres, got {spec.offset!r}")
+    for name, v in zip(("forward", "lateral"), values, strict=True):
+        if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v):
+            raise Fly360Error(f"offset {name} must be a finite number of metres, got {v!r}")
+    return (float(values[0]), float(values[1]))
 
 
 def world(spec: TaskSpec, seed: int) -> Scene:
