@@ -19,7 +19,7 @@ the drone) and of higher ones, and the drone's step out of the sphere's line at 
 offset from where it was at the throw, square to the throw, horizontal and vertical). The same flight is then
 repeated with nothing thrown: a policy that is missed because it keeps moving about, whatever it sees, moves as
 much there (mean speed, largest distance from the hover point).
-This diagnostic found the encoder-init problem documented in docs/training-log.md. Ends with one
+This diagnostic found the encoder-init problem (docs/experiments.md, "He initialisation of the encoder"). Ends with one
 JSON line.
 """
 
