@@ -2,7 +2,7 @@
 # The GPU path in one short run, for a machine lent with a CUDA GPU and no network (about 5 minutes on an
 # H100, never timed: no GPU has been lent yet). Nothing is installed: the package runs from src/ on the
 # machine's own torch, numba, numpy, safetensors, tqdm and matplotlib. Each step's output lands in
-# $OUT/<step>.txt (default runs/gpu-check), and the last line of train_step.txt is bench/train_step.py's
+# $OUT/<step>.txt (default runs/gpu-check), and the last line of train_step.txt is benchmarks/train_step.py's
 # JSON; the exit status is non-zero if any step failed, and every step runs regardless.
 #   1. env         torch, CUDA and the GPU it sees
 #   2. tests       the tests that take the CUDA path (skipped without a GPU elsewhere)
@@ -38,6 +38,6 @@ step tests "$py" -m pytest -q -p no:cacheprovider tests/test_distance.py tests/t
   -k "cuda or device"
 step tiny "$py" -m fly360.cli train --method fly360 --preset tiny --device "$device" --set render_backend=torch \
   --out "$scratch/tiny" --no-progress
-step train_step "$py" bench/train_step.py --device "$device" --iterations 2 \
+step train_step "$py" benchmarks/train_step.py --device "$device" --iterations 2 \
   --paper-batch "${PAPER_BATCH:-64}" --paper-steps "${PAPER_STEPS:-60}"
 exit $failed

@@ -24,7 +24,7 @@ from pathlib import Path
 from fly360.bench.protocol import Setting
 from fly360.bench.suites import SUITES
 from fly360.bench.tables import write_tables
-from fly360.outputs import output_dir
+from fly360.runs.folders import output_dir
 
 
 def current_labels(suite: str) -> set[str]:

@@ -11,6 +11,7 @@ from fly360.bench.metrics import Z95, episode_metrics, success_interval, summari
 from fly360.bench.protocol import Setting, run
 from fly360.bench.tables import read_paper, task_table
 from fly360.cli import main
+from fly360.runs.provenance import CPU_FLAGS
 from fly360.scene.io import save_scene
 from fly360.scene.primitives import Box, Plane, Scene
 from fly360.tasks import TaskSpec
@@ -163,6 +164,10 @@ def test_cli_follow_offset_is_recorded_and_a_trial_plots_from_above(tmp_path, ca
     assert doc["setting"]["label"] == "follow-forest-k2-s1.5-o4_-1"
     assert doc["layouts"][0]["offset"] == [4.0, -1.0] and doc["layouts"][0]["kind"] == "walk"
     assert "offset=4,-1 m" in doc["line"]
+    made = doc["provenance"]  # where the figures came from: command, commit, date, machine
+    assert made["command"] == "fly360 " + " ".join(argv)
+    assert set(made) == {"command", "commit", "date_utc", "machine"} and made["date_utc"].endswith("Z")
+    assert set(made["machine"]["cpu_flags"]) <= set(CPU_FLAGS) and made["machine"]["cores"] >= 1
     assert main(["replay", str(out), "--episode", "1", "--out", str(tmp_path / "top.png")]) == 0
     assert (tmp_path / "top.png").stat().st_size > 10_000
     capsys.readouterr()
@@ -352,7 +357,7 @@ def test_the_benchmark_flies_the_same_trials_whether_or_not_the_cpu_has_bf16(tmp
     assert np.array_equal(*flown)
 
 
-def _load_bench_script(name: str, folder: str = "bench"):
+def _load_bench_script(name: str, folder: str = "benchmarks"):
     import importlib.util
     import sys
     from pathlib import Path
@@ -549,7 +554,7 @@ def test_publishing_drops_settings_the_suite_no_longer_has(tmp_path, monkeypatch
 
 
 def test_train_step_bench_times_both_sphereconv_paths_and_restores_the_csr_one():
-    from fly360.policies import sphereconv
+    from fly360 import spherical as sphereconv
 
     before = sphereconv._use_sparse
     paths = _load_bench_script("train_step").sphereconv_paths(repeats=1, steps=2)

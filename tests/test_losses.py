@@ -51,6 +51,7 @@ def test_terms_match_paper_formulas() -> None:
     diff = (causal_moving_average(r["velocity"], 30) - r["target_velocity"]).abs()
     huber = torch.where(diff < 1, 0.5 * diff**2, diff - 0.5).sum(-1).mean()
     assert math.isclose(terms["tracking"].item(), float(huber), rel_tol=1e-12)
+    assert set(terms) == {"tracking", "avoid", "collide", "acceleration", "jerk", "velocity_prediction", "total"}
     parts = sum(v for k, v in terms.items() if k != "total")
     assert torch.isclose(terms["total"], parts)
 
@@ -65,63 +66,20 @@ def test_approach_speed_carries_no_gradient_and_clearance_does() -> None:
     assert torch.all(r["clearance"].grad <= 0) and r["clearance"].grad.abs().sum() > 0
 
 
+@pytest.mark.parametrize("form", ["paper", "lineage"])
+def test_tracking_takes_its_gradient_through_the_velocity_not_the_target(form: str) -> None:
+    r = {k: v.clone().requires_grad_(k in ("velocity", "target_velocity")) for k, v in _rollout().items()}
+    rollout_loss(**r, weights=LossWeights(tracking_form=form))["tracking"].backward()
+    assert r["target_velocity"].grad is None or torch.all(r["target_velocity"].grad == 0)
+    assert r["velocity"].grad is not None and r["velocity"].grad.abs().sum() > 0
+
+
 def test_weights_scale_terms() -> None:
     r = _rollout()
     base = rollout_loss(**r)
     doubled = rollout_loss(**r, weights=LossWeights(avoid=3.0, tracking=0.0))
     assert torch.isclose(doubled["avoid"], 2 * base["avoid"])
     assert doubled["tracking"] == 0
-
-
-def test_path_term_is_off_by_default_and_follows_its_formula() -> None:
-    r = _rollout()
-    assert rollout_loss(**r)["path"] == 0  # the paper's objective: no inputs needed
-    with pytest.raises(ValueError, match="path_clearance"):
-        rollout_loss(**r, weights=LossWeights(path=1.0))
-    g = torch.Generator().manual_seed(2)
-    shape = r["clearance"].shape
-    path = torch.randn(shape, generator=g, dtype=torch.float64)
-    path[::3] = math.inf  # no sphere due at those steps
-    speed = 4 * torch.rand(shape, generator=g, dtype=torch.float64)
-    terms = rollout_loss(**r, weights=LossWeights(path=0.7), path_clearance=path, path_speed=speed)
-    expected = 0.7 * float(((1 - path).clamp_min(0) ** 2 * speed.clamp_min(1.0)).mean())
-    assert math.isclose(terms["path"].item(), expected, rel_tol=1e-12) and expected > 0
-    assert torch.isclose(terms["total"], sum(v for k, v in terms.items() if k != "total"))
-
-
-def test_pull_term_is_the_missing_half_of_the_full_tracking_gradient() -> None:
-    r = _rollout()
-    assert rollout_loss(**r)["pull"] == 0
-    on = {k: v.clone().requires_grad_(k in ("velocity", "target_velocity")) for k, v in r.items()}
-    terms = rollout_loss(**on, weights=LossWeights(pull=1.0))
-    assert math.isclose(terms["pull"].item(), terms["tracking"].item(), rel_tol=1e-12)  # the same value
-    (terms["tracking"] + terms["pull"]).backward()
-    full = {k: v.clone().requires_grad_(k in ("velocity", "target_velocity")) for k, v in r.items()}
-    diff = causal_moving_average(full["velocity"], 30) - full["target_velocity"]
-    torch.nn.functional.smooth_l1_loss(diff, torch.zeros_like(diff), reduction="none").sum(-1).mean().backward()
-    for k in ("velocity", "target_velocity"):
-        torch.testing.assert_close(on[k].grad, full[k].grad)
-    # the tracking term alone takes no gradient through the target
-    alone = {k: v.clone().requires_grad_(k in ("velocity", "target_velocity")) for k, v in r.items()}
-    rollout_loss(**alone)["total"].backward()
-    assert alone["target_velocity"].grad is None or torch.all(alone["target_velocity"].grad == 0)
-
-
-def test_hover_tracking_scales_the_tracking_term_of_hover_episodes_only() -> None:
-    r = _rollout(b=3)
-    hover = torch.tensor([True, False, True])
-    with pytest.raises(ValueError, match="hover"):
-        rollout_loss(**r, weights=LossWeights(hover_tracking=0.5))
-    assert torch.equal(rollout_loss(**r, hover=hover)["tracking"], rollout_loss(**r)["tracking"])  # 1: the paper
-    diff = (causal_moving_average(r["velocity"], 30) - r["target_velocity"]).abs()
-    per_step = torch.where(diff < 1, 0.5 * diff**2, diff - 0.5).sum(-1)  # (T, B)
-    expected = (0.5 * per_step[:, 0] + per_step[:, 1] + 0.5 * per_step[:, 2]).mean() / 3
-    terms = rollout_loss(**r, weights=LossWeights(hover_tracking=0.5, pull=1.0), hover=hover)
-    assert math.isclose(terms["tracking"].item(), float(expected), rel_tol=1e-12)
-    assert math.isclose(terms["pull"].item(), float(expected), rel_tol=1e-12)  # the pull term scaled alike
-    others = rollout_loss(**r)
-    for k in ("avoid", "collide", "jerk", "velocity_prediction"):
-        assert torch.equal(terms[k], others[k])
 
 
 def test_lineage_tracking_form_is_the_leading_window_against_the_target_now() -> None:
@@ -141,32 +99,8 @@ def test_lineage_tracking_form_is_the_leading_window_against_the_target_now() ->
         rollout_loss(**_rollout(t=20), weights=LossWeights(tracking_form="lineage"))
     with pytest.raises(Fly360Error, match="tracking_form"):
         LossWeights(tracking_form="future")
-
-
-def test_hover_lineage_form_scores_hover_episodes_by_the_lineage_and_the_others_by_the_paper() -> None:
-    """Each episode's tracking term is the mean over its own scored steps (11 leading windows or all 40 steps),
-    then the batch mean: the per-episode terms of the two forms, picked by ``hover``."""
-    r = _rollout(t=40, b=3)
-    hover = torch.tensor([True, False, True])
-    with pytest.raises(ValueError, match="needs hover"):
-        rollout_loss(**r, weights=LossWeights(tracking_form="hover-lineage"))
-    v, target = r["velocity"], r["target_velocity"]
-    e = torch.stack([torch.linalg.vector_norm(v[t : t + 30].mean(0) - target[t], dim=-1) for t in range(11)])
-    lineage = torch.where(e < 1, 0.5 * e**2, e - 0.5).mean(0)  # (B,)
-    diff = (causal_moving_average(v, 30) - target).abs()
-    paper = torch.where(diff < 1, 0.5 * diff**2, diff - 0.5).sum(-1).mean(0)  # (B,)
-    weights = LossWeights(tracking_form="hover-lineage", hover_tracking=0.5, pull=1.0)
-    terms = rollout_loss(**r, weights=weights, hover=hover)
-    expected = (0.5 * lineage[0] + paper[1] + 0.5 * lineage[2]) / 3
-    assert math.isclose(terms["tracking"].item(), float(expected), rel_tol=1e-12)
-    assert math.isclose(terms["pull"].item(), float(expected), rel_tol=1e-12)
-    everywhere = {"lineage": torch.ones(3, dtype=torch.bool), "paper": torch.zeros(3, dtype=torch.bool)}
-    for form, mask in everywhere.items():  # all hover: the lineage form; none: the paper's
-        mixed = rollout_loss(**r, weights=LossWeights(tracking_form="hover-lineage"), hover=mask)["tracking"]
-        alone = rollout_loss(**r, weights=LossWeights(tracking_form=form))["tracking"]
-        assert math.isclose(mixed.item(), alone.item(), rel_tol=1e-12)
-    with pytest.raises(ValueError, match="whole rollout"):
-        rollout_loss(**r, weights=LossWeights(tracking_form="hover-lineage"), hover=hover, context=5)
+    with pytest.raises(Fly360Error, match="tracking_form"):  # retired: the lineage form in hover episodes only
+        LossWeights(tracking_form="hover-lineage")
 
 
 def test_lineage_form_charges_less_for_a_step_aside_that_comes_back() -> None:

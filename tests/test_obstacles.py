@@ -53,21 +53,6 @@ def test_launched_obstacles_hit_the_target() -> None:
     assert torch.allclose(arrival, target[:, None].expand_as(arrival), atol=1e-5)
 
 
-def test_aim_offset_passes_the_target_at_the_perpendicular_miss_distance() -> None:
-    target = torch.tensor([[1.0, 2.0, 3.0]])
-    dirs = torch.tensor([[[1.0, 0.0, 0.0], [0.0, 0.6, 0.8]]])
-    miss = torch.tensor([[[5.0, 0.3, 0.4], [0.0, 0.0, 2.0]]])  # the components along the throws are dropped
-    start, vel = launch_toward(target, dirs, 2.0, 6.0, miss=miss)
-    assert torch.allclose(torch.linalg.norm(vel, dim=-1), torch.full((1, 2), 2.0))
-    # distance from the target to the straight course: |(target - start) x unit velocity|
-    course = torch.linalg.cross(target[:, None] - start, vel / 2.0, dim=-1)
-    expected = torch.tensor([[0.5, 2.0 * 0.6]])  # |(0, .3, .4)| and |(0, 0, 2) - 1.6 (0, .6, .8)|
-    assert torch.allclose(torch.linalg.norm(course, dim=-1), expected, atol=1e-5)
-    # ... reached after flying the launch distance, where the course passes the target
-    closest = start + vel * (6.0 / 2.0)
-    assert torch.allclose(torch.linalg.norm(closest - target[:, None], dim=-1), expected, atol=1e-5)
-
-
 def test_intercept_course_meets_a_moving_target() -> None:
     target = torch.tensor([[0.0, 0.0, 2.0]])
     target_vel = torch.tensor([[0.5, 0.0, 0.0]])

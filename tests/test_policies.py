@@ -7,9 +7,8 @@ import torch
 
 from fly360.errors import Fly360Error
 from fly360.policies import OBS_DIM, build, encode_depth, list_policies
-from fly360.policies.base import NormalBank, block_max
-from fly360.policies.convgru import SphericalPad
-from fly360.policies.sphereconv import SphereConv2d
+from fly360.policies.base import block_max
+from fly360.spherical import SphereConv2d, SphericalPad
 
 NAMES = list_policies()
 RECURRENT = [n for n in NAMES if n != "vit-fc"]
@@ -142,27 +141,6 @@ def test_block_max_is_max_pool2d(shape, k):
     assert torch.equal(block_max(x, k), torch.nn.functional.max_pool2d(x, k))  # a remainder is dropped alike
     with pytest.raises(Fly360Error, match="has no full 8x8 block"):
         block_max(torch.zeros(1, 4, 16), 8)
-
-
-def test_normal_bank_gives_independent_standard_normals_within_a_take_and_fresh_windows_across_takes():
-    bank = NormalBank(torch.Generator().manual_seed(7), windows=4)
-    a = bank.take((8, 1, 64, 128), torch.float32, torch.device("cpu"))
-    assert a.shape == (8, 1, 64, 128) and abs(a.mean().item()) < 0.01 and abs(a.std().item() - 1.0) < 0.01
-    ref = torch.randn(4 * a.numel(), generator=torch.Generator().manual_seed(7))  # what the bank drew
-    start = int((ref == a.flatten()[0]).nonzero()[0])
-    assert torch.equal(ref[start : start + a.numel()], a.flatten())  # one contiguous window of torch.randn's
-    takes = torch.stack([bank.take((8, 1, 64, 128), torch.float32, torch.device("cpu")) for _ in range(6)])
-    assert bank._bank.numel() == 4 * a.numel()  # drawn once, at the first take
-    lag1 = (takes[1:] * takes[:-1]).mean().item()
-    assert abs(lag1) < 0.02  # successive takes are not the same pixels' values again
-    again = NormalBank(torch.Generator().manual_seed(7), windows=4)
-    assert torch.equal(again.take(a.shape, torch.float32, torch.device("cpu")), a)  # one seed, one stream
-    bigger = bank.take((40, 1, 64, 128), torch.float32, torch.device("cpu"))  # more than the bank holds
-    assert bank._bank.numel() == 4 * bigger.numel()
-    noisy = encode_depth(torch.full((10000,), 3.0), 0.02, NormalBank(torch.Generator().manual_seed(0)))
-    assert abs(noisy.mean().item() - 0.4) < 2e-3 and abs(noisy.std().item() - 0.02) < 2e-3
-    with pytest.raises(Fly360Error, match="windows must be >= 1"):
-        NormalBank(torch.Generator(), windows=0)
 
 
 def test_encode_depth_passes_gradients_to_the_depth():

@@ -8,7 +8,7 @@ import torch.nn.functional as F
 
 from fly360.cameras import erp_lat_lon
 from fly360.errors import Fly360Error
-from fly360.policies.sphereconv import SphereConv2d, tap_coordinates
+from fly360.spherical import SphereConv2d, tap_coordinates
 
 
 def _pixel_to_latlon(row, col, h, w):

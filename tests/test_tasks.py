@@ -11,9 +11,9 @@ from fly360.control import GoalTracker
 from fly360.errors import Fly360Error
 from fly360.scene.io import save_scene
 from fly360.scene.primitives import Box, Cylinder, Plane, Scene, SceneBatch
+from fly360.sim.launcher import Launcher, LaunchSettings
 from fly360.tasks import TASKS, Layout, NoRoom, TaskBatch, TaskSpec, follow
 from fly360.tasks import spec as spec_module
-from fly360.tasks.launcher import Launcher, LaunchSettings
 from fly360.tasks.paths import PathBatch, catmull_rom_loop, circle
 from fly360.tasks.placement import FreeSpace
 
@@ -43,10 +43,10 @@ def _empty_batch(b: int) -> SceneBatch:
 def test_launcher_throws_at_the_aim_point_with_the_set_speed():
     g = torch.Generator().manual_seed(3)
     s = LaunchSettings(count=4, radius=0.3, speed=5.0, distance=8.0, first=(0.0, 0.5))
-    launcher = Launcher(_empty_batch(2), s, g)
+    scenes, launcher = Launcher.fixed(_empty_batch(2), s, g)
     aim = torch.tensor([[1.0, 2.0, 3.0], [-4.0, 0.0, 2.0]])
-    scenes = launcher.update(launcher.scenes, torch.full((2,), 1.0), aim, None)
-    assert launcher.active.all()
+    scenes, launcher = launcher.update(scenes, torch.full((2,), 1.0), aim, None)
+    assert launcher.flying.all()
     c, v = launcher.centres(scenes), scenes.sphere_velocity[torch.arange(2)[:, None], launcher.slots]
     assert torch.allclose(torch.linalg.norm(c - aim[:, None], dim=-1), torch.full((2, 4), 8.0), atol=1e-4)
     assert torch.allclose(torch.linalg.norm(v, dim=-1), torch.full((2, 4), 5.0), atol=1e-4)
@@ -58,9 +58,9 @@ def test_launcher_throws_at_the_aim_point_with_the_set_speed():
 def test_launcher_intercepts_a_moving_drone_and_relaunches():
     g = torch.Generator().manual_seed(4)
     s = LaunchSettings(count=2, radius=0.3, speed=4.0, distance=8.0, rest=(0.5, 0.5), first=(0.0, 0.1))
-    launcher = Launcher(_empty_batch(1), s, g)
+    scenes, launcher = Launcher.fixed(_empty_batch(1), s, g)
     p0, vel = torch.tensor([[0.0, 0.0, 2.0]]), torch.tensor([[1.0, 0.5, 0.0]])
-    scenes = launcher.update(launcher.scenes, torch.tensor([0.2]), p0, vel)
+    scenes, launcher = launcher.update(scenes, torch.tensor([0.2]), p0, vel)
     # The course passes through where the drone will be after distance / speed (first-order intercept).
     aim = p0 + vel * (8.0 / 4.0)
     start, v = launcher.centres(scenes)[0], scenes.sphere_velocity[0, launcher.slots[0]]
@@ -69,10 +69,10 @@ def test_launcher_intercepts_a_moving_drone_and_relaunches():
     assert torch.allclose(start + along * v, aim.expand_as(start), atol=1e-4)
     assert torch.allclose(torch.linalg.norm(v, dim=-1), torch.full((2,), 4.0), atol=1e-4)
     # The flight ends after 2 * distance / speed; the sphere is parked and relaunched after its rest.
-    scenes = launcher.update(scenes, torch.tensor([0.2 + 4.01]), p0, vel)
-    assert not launcher.active.any() and (launcher.centres(scenes).abs() > 1e4).all()
-    launcher.update(scenes, torch.tensor([0.2 + 4.6]), p0, vel)
-    assert launcher.active.all() and launcher.launches.tolist() == [[2, 2]]
+    scenes, launcher = launcher.update(scenes, torch.tensor([0.2 + 4.01]), p0, vel)
+    assert not launcher.flying.any() and (launcher.centres(scenes).abs() > 1e4).all()
+    _, launcher = launcher.update(scenes, torch.tensor([0.2 + 4.6]), p0, vel)
+    assert launcher.flying.all() and launcher.throws.tolist() == [[2, 2]]
 
 
 def test_swept_hit_matches_dense_sampling():
@@ -81,11 +81,10 @@ def test_swept_hit_matches_dense_sampling():
     rng = np.random.default_rng(0)
     agree = 0
     for _ in range(200):
-        launcher = Launcher(_empty_batch(1), s, g)
-        launcher.active[:] = True
+        scenes, launcher = Launcher.fixed(_empty_batch(1), s, g)
+        launcher = replace(launcher, flying=torch.ones_like(launcher.flying))
         c1 = torch.tensor(rng.uniform(-0.6, 0.6, (1, 1, 3)), dtype=torch.float32)
         w = torch.tensor(rng.normal(0, 6, (1, 1, 3)), dtype=torch.float32)
-        scenes = launcher.scenes
         scenes = type(scenes)(**{**scenes.__dict__, "sphere_center": c1, "sphere_velocity": w})
         p_prev, p = torch.tensor(rng.uniform(-0.3, 0.3, (1, 3)), dtype=torch.float32), torch.zeros(1, 3)
         dt = torch.tensor([1 / 15])
@@ -171,7 +170,7 @@ def test_follow_yaw_faces_the_target_and_throws_by_default(monkeypatch):
     tracker = GoalTracker()
     while not batch.done:
         batch.advance(*tracker.act(batch.situation()))
-    assert (batch.launcher.launches.sum(1) > 0).all()  # spheres thrown at the drone in every trial
+    assert (batch.launcher.throws.sum(1) > 0).all()  # spheres thrown at the drone in every trial
     assert TaskBatch(TaskSpec("follow", "forest", objects=0, duration=1.0), 1, 0).launcher.slots.shape[1] == 0
 
 

@@ -6,6 +6,7 @@ import csv
 import dataclasses
 import json
 import math
+import re
 import signal
 import sys
 from pathlib import Path
@@ -15,21 +16,21 @@ import pytest
 import torch
 from safetensors.torch import load_file, save_file
 
-import fly360.train.trainer as trainer_mod
 from fly360.cli import main
 from fly360.control import PolicyController, RenderSettings, Situation
 from fly360.errors import Fly360Error
 from fly360.policies import REGISTRY, load
-from fly360.policies.base import OBS_DIM, NormalBank, encode_depth
+from fly360.policies.base import OBS_DIM, encode_depth
+from fly360.runs.checkpoint import atomic_directory
+from fly360.runs.threads import set_threads
 from fly360.sim import SimConfig, clearance, reset
 from fly360.stopping import StopRequest
-from fly360.train.checkpoint import atomic_directory
 from fly360.train.config import PRESETS, TrainConfig, preset
 from fly360.train.episodes import GOAL, HOVER, MOVING, FixedThrows, sample_episodes
 from fly360.train.losses import LossWeights, causal_moving_average, rollout_loss
-from fly360.train.rollout import batched_clearance, run_rollout, thrown_path_clearance
+from fly360.train.rollout import batched_clearance, run_rollout
 from fly360.train.ship import ship_run
-from fly360.train.trainer import Trainer, build_policy, lr_at, set_threads
+from fly360.train.trainer import Trainer, build_policy, lr_at
 
 set_threads(1)
 
@@ -78,14 +79,50 @@ def test_paper_preset_is_the_papers() -> None:
     assert cfg.loss == LossWeights()
 
 
-def test_a_run_saved_before_val_launch_distance_keeps_its_validation() -> None:
-    """Validation throws from the benchmark's 8 m; a config written before that field validates as it did then."""
-    assert preset("quick").val_launch_distance == 8.0
-    old = preset("quick").to_dict()
-    del old["val_launch_distance"]
-    assert TrainConfig.from_dict(old).val_launch_distance is None
-    with pytest.raises(Fly360Error, match="val_launch_distance"):
-        tiny(val_launch_distance=-1.0)
+def test_a_run_saved_with_the_retired_options_off_loads_as_the_current_config() -> None:
+    """A config.json written before the options that lost their experiments were removed still loads when they
+    were off (the run then trained as today's code does), and equals the config it would be saved as now."""
+    cfg = preset("quick")
+    old = json.loads(cfg.to_json())
+    old.update(init_seed=None, lr_warmup=0, depth_noise_bank=False, launch_miss=[0.0, 0.0], launch_straight_share=0.0)
+    old["loss"].update(path=0.0, path_horizon=2.0, pull=0.0, hover_tracking=1.0)
+    loaded = TrainConfig.from_dict(old)
+    assert loaded == cfg and loaded.to_dict() == cfg.to_dict()
+    assert "init_seed" in old and "path" in old["loss"]  # the caller's dict is left as it was
+    assert cfg.val_launch_distance == 8.0  # validation throws from the benchmark's distance, always
+    for bad in (-1.0, None):
+        with pytest.raises(Fly360Error, match="val_launch_distance"):
+            tiny(val_launch_distance=bad)
+
+
+@pytest.mark.parametrize(
+    ("option", "value", "loss"),
+    [("init_seed", 1, False), ("lr_warmup", 50, False), ("depth_noise_bank", True, False),
+     ("launch_miss", [0.0, 0.5], False), ("launch_straight_share", 0.4, False),
+     ("pull", 1.0, True), ("path", 1.5, True), ("hover_tracking", 0.5, True)],
+)  # fmt: skip
+def test_a_run_saved_with_a_retired_option_on_is_refused_by_name(option: str, value, loss: bool) -> None:
+    old = json.loads(preset("quick").to_json())
+    (old["loss"] if loss else old)[option] = value
+    what = "loss weight" if loss else "training option"
+    with pytest.raises(Fly360Error, match=re.escape(f"uses {what} {option} = {value!r}, which fly360 no longer has")):
+        TrainConfig.from_dict(old)
+    refusal = rf"unknown loss weight\(s\) {option};" if loss else rf"bad training option: .*'{option}'; options:"
+    with pytest.raises(Fly360Error, match=refusal):  # nor can a new run set it
+        tiny(**({"loss": {option: value}} if loss else {option: value}))
+
+
+def test_a_run_saved_with_the_retired_options_off_resumes_and_one_with_them_on_is_refused(tmp_path: Path) -> None:
+    cfg = tiny(iterations=2, val_every=0)
+    Trainer(cfg, tmp_path / "run").run(until=1, progress=False)
+    path = tmp_path / "run" / "config.json"
+    saved = json.loads(path.read_text())
+    path.write_text(json.dumps({**saved, "init_seed": None, "launch_miss": [0.0, 0.0]}))
+    assert Trainer(cfg, tmp_path / "run", resume=True).iteration == 1
+    assert "init_seed" not in json.loads(path.read_text())  # written again as today's config
+    path.write_text(json.dumps({**saved, "loss": {**saved["loss"], "pull": 1.0}}))
+    with pytest.raises(Fly360Error, match="uses loss weight pull = 1.0, which fly360 no longer has"):
+        Trainer(cfg, tmp_path / "run", resume=True)
 
 
 def test_bad_config_is_refused_with_a_hint() -> None:
@@ -113,8 +150,6 @@ def test_bad_config_is_refused_with_a_hint() -> None:
         tiny(tbptt_window=4, loss={"tracking_form": "lineage"})
     with pytest.raises(Fly360Error, match="rollout_steps and val_steps of at least 30"):
         tiny(loss={"tracking_form": "lineage"})  # 12 steps
-    with pytest.raises(Fly360Error, match="tracking_form 'hover-lineage' needs the whole rollout"):
-        tiny(tbptt_window=4, rollout_steps=36, val_steps=36, loss={"tracking_form": "hover-lineage"})
     with pytest.raises(Fly360Error, match="depth_noise_pooled must be true or false, got 'yes'"):
         tiny(depth_noise_pooled="yes")  # --set depth_noise_pooled=yes (not JSON) arrives as a string
 
@@ -143,12 +178,11 @@ def test_pooled_depth_noise_reaches_the_network_one_draw_per_pooled_block(tmp_pa
     assert constant == pooled and 0.01 < float(noise.std()) < 0.03
 
 
-@pytest.mark.parametrize("bank", [False, True])
-def test_the_controllers_depth_noise_follows_the_generator_it_is_handed(tmp_path: Path, bank: bool) -> None:
-    """The trainer hands the controller a fresh generator every iteration: the noise (or with
-    ``depth_noise_bank`` the noise's bank) is drawn from it, so one seed gives one noise (resume) and another
-    seed other noise."""
-    cfg = tiny(policy_overrides={"height": 16, "width": 32, "hidden": 32, "pool": 2}, depth_noise_bank=bank)
+@pytest.mark.parametrize("pooled", [False, True])
+def test_the_controllers_depth_noise_follows_the_generator_it_is_handed(tmp_path: Path, pooled: bool) -> None:
+    """The trainer hands the controller a fresh generator every iteration: the noise is drawn from it, so one
+    seed gives one noise (resume) and another seed other noise."""
+    cfg = tiny(policy_overrides={"height": 16, "width": 32, "hidden": 32, "pool": 2}, depth_noise_pooled=pooled)
     ctl = Trainer(cfg, tmp_path / "run").controller
     ep = sample_episodes(cfg, np.random.default_rng(5), [21], kinds=[HOVER], max_steps=2)
     seen = []
@@ -164,17 +198,17 @@ def test_the_controllers_depth_noise_follows_the_generator_it_is_handed(tmp_path
     first = noise(0)
     assert 0.01 < float(first.std()) < 0.03
     assert torch.equal(noise(0), first) and not torch.allclose(noise(1), first)
-    assert isinstance(ctl.noise_source, NormalBank) is bank
 
 
 def test_loss_weights_are_set_one_by_one_over_the_preset() -> None:
     assert preset("paper").loss == LossWeights()  # the paper's objective
     assert preset("quick").loss == LossWeights(tracking_form="lineage")  # with the lineage script's window
-    cfg = preset("quick", loss={"path": 1.5, "avoid": 2.0})
-    assert (cfg.loss.path, cfg.loss.avoid, cfg.loss.collide) == (1.5, 2.0, LossWeights().collide)
+    cfg = preset("quick", loss={"jerk": 0.002, "avoid": 2.0})
+    assert (cfg.loss.jerk, cfg.loss.avoid, cfg.loss.collide) == (0.002, 2.0, LossWeights().collide)
     assert cfg.loss.tracking_form == "lineage"  # the preset's own choices stay unless named
     assert preset("quick", loss={"tracking_form": "paper"}).loss == LossWeights()
-    assert cfg.replace(loss={"path": 0.5}).loss == dataclasses.replace(cfg.loss, path=0.5)  # as on --resume
+    resumed = cfg.replace(loss={"avoid": 0.5})  # as on --resume
+    assert resumed.loss == dataclasses.replace(cfg.loss, avoid=0.5) and resumed.loss.jerk == 0.002
     with pytest.raises(Fly360Error, match="unknown loss weight"):
         preset("quick", loss={"pth": 1.0})
 
@@ -184,7 +218,7 @@ def test_loss_weights_are_set_one_by_one_over_the_preset() -> None:
     [({"avoid": -1.0}, "avoid must be a non-negative"), ({"collide": float("nan")}, "collide must be"),
      ({"collide_sharpness": 0.0}, "collide_sharpness must be a positive"), ({"tracking": "1"}, "tracking must be"),
      ({"moving_average_steps": 2.5}, "moving_average_steps must be a positive integer"),
-     ({"tracking_form": "future"}, "tracking_form must be one of paper, lineage, hover-lineage")],
+     ({"tracking_form": "future"}, "tracking_form must be one of paper, lineage, got 'future'")],
 )  # fmt: skip
 def test_bad_loss_weights_are_refused_by_name(change: dict, message: str) -> None:
     with pytest.raises(Fly360Error, match=message):
@@ -199,17 +233,6 @@ def test_cosine_schedule() -> None:
     assert lrs[0] == pytest.approx(1e-3) and lrs[-1] == pytest.approx(1e-5)
     assert lrs[50] == pytest.approx(0.5 * (1e-3 + 1e-5))
     assert all(a >= b for a, b in zip(lrs, lrs[1:], strict=False))
-
-
-def test_warmup_rises_linearly_then_follows_the_cosine_over_the_rest() -> None:
-    cfg = tiny(iterations=110, lr=1e-3, lr_final_ratio=0.01, lr_warmup=10)
-    lrs = [lr_at(cfg, i) for i in range(110)]
-    assert lrs[:10] == pytest.approx([1e-4 * (i + 1) for i in range(10)])
-    after = tiny(iterations=101, lr=1e-3, lr_final_ratio=0.01)  # the remaining 101 steps, from the peak on
-    assert lrs[9:] == pytest.approx([lr_at(after, i) for i in range(101)])
-    for bad in (10, 2.5, True, -1):
-        with pytest.raises(Fly360Error, match="lr_warmup"):
-            tiny(iterations=10, lr_warmup=bad)
 
 
 # ----- losses with context (truncated BPTT) -----
@@ -261,7 +284,7 @@ def test_episodes_kinds_goals_and_thrown_spheres() -> None:
 
     state = reset(ep.start, SimConfig(randomize=False))
     state = dataclasses.replace(state, t=torch.full((3,), 10.0))
-    scenes, launcher = ep.launcher.update(ep.scenes, state)
+    scenes, launcher = ep.launcher.update(ep.scenes, state.t, state.p, state.v)
     c = scenes.sphere_center.gather(1, ep.launcher.slots[..., None].expand(-1, -1, 3))
     v = scenes.sphere_velocity.gather(1, ep.launcher.slots[..., None].expand(-1, -1, 3))
     to_drone = ep.start[:, None] - c
@@ -273,32 +296,26 @@ def test_episodes_kinds_goals_and_thrown_spheres() -> None:
     assert (launcher.throws == 1).all() and (launcher.next_launch > 10.0).all()
 
 
-def test_thrown_spheres_aimed_off_the_drone_pass_within_the_miss_range() -> None:
+def test_validation_throws_come_from_their_fixed_distance_straight_at_the_drone() -> None:
     from fly360.sim import reset
 
     seeds = [21, 22, 23, 24]
-    exact = sample_episodes(tiny(launch_count=(3, 3)), np.random.default_rng(5), seeds, kinds=[HOVER] * 4)
-    cfg = tiny(launch_count=(3, 3), launch_miss=(0.3, 0.6))
-    ep = sample_episodes(cfg, np.random.default_rng(5), seeds, kinds=[HOVER] * 4)
-    assert torch.equal(exact.launcher.directions, ep.launcher.directions)  # same stream, misses drawn after
-    assert not exact.launcher.miss.any()
-    state = reset(ep.start, SimConfig(randomize=False))
-    state = dataclasses.replace(state, t=torch.full((4,), 10.0))
-    scenes, _ = ep.launcher.update(ep.scenes, state)
-    idx = ep.launcher.slots[..., None].expand(-1, -1, 3)
-    c, v = scenes.sphere_center.gather(1, idx), scenes.sphere_velocity.gather(1, idx)
-    unit = v / torch.linalg.norm(v, dim=-1, keepdim=True)
-    passing = torch.linalg.norm(torch.linalg.cross(ep.start[:, None] - c, unit, dim=-1), dim=-1)
-    assert ((passing >= 0.3 - 1e-4) & (passing <= 0.6 + 1e-4)).all()
+    cfg = tiny(launch_count=(1, 2), launch_homing=(2.0, 2.0))  # training settings validation does not use
+    train = sample_episodes(cfg, np.random.default_rng(5), seeds, kinds=[HOVER] * 4)
     val = sample_episodes(cfg, np.random.default_rng(5), seeds, kinds=[HOVER] * 4, launch=FixedThrows(3, 2.5, 0.3, 8.0))
-    assert not val.launcher.miss.any()  # validation throws aim like the benchmark's, from its distance
-    assert torch.all(val.launcher.distance == 8.0)
-    drawn = sample_episodes(
-        cfg, np.random.default_rng(5), seeds, kinds=[HOVER] * 4, launch=FixedThrows(3, 2.5, 0.3, None)
-    )
-    lo, hi = cfg.launch_distance
-    assert bool(((drawn.launcher.distance >= lo) & (drawn.launcher.distance <= hi)).all())
-    assert torch.equal(drawn.launcher.directions, val.launcher.directions)  # one random stream either way
+    assert train.launcher.slots.shape[1] == 2 and val.launcher.slots.shape[1] == 3
+    assert bool(val.launcher.active.all()) and torch.all(val.launcher.distance == 8.0)
+    assert torch.all(val.launcher.speed == 2.5) and not val.launcher.homing.any() and train.launcher.homing.any()
+    state = dataclasses.replace(reset(val.start, SimConfig(randomize=False)), t=torch.full((4,), 10.0))
+    scenes, _ = val.launcher.update(val.scenes, state.t, state.p, state.v)
+    idx = val.launcher.slots[..., None].expand(-1, -1, 3)
+    c, v = scenes.sphere_center.gather(1, idx), scenes.sphere_velocity.gather(1, idx)
+    to_drone = val.start[:, None] - c
+    assert torch.allclose(torch.linalg.norm(to_drone, dim=-1), torch.full((4, 3), 8.0), atol=1e-4)
+    unit = v / torch.linalg.norm(v, dim=-1, keepdim=True)
+    passing = torch.linalg.norm(torch.linalg.cross(to_drone, unit, dim=-1), dim=-1)
+    assert bool((passing < 1e-4).all())  # aimed dead at the drone, as the benchmark throws
+    assert torch.allclose(scenes.sphere_radius.gather(1, val.launcher.slots), torch.full((4, 3), 0.3))
 
 
 def test_training_throws_come_from_their_elevation_band_and_validation_keeps_the_default() -> None:
@@ -327,7 +344,7 @@ def test_homing_spheres_re_aim_at_a_drone_that_moved_until_their_last_metres() -
     assert not straight.launcher.homing.any() and bool((ep.launcher.homing == 2.0).all())
     state = reset(ep.start, SimConfig(randomize=False))
     state = dataclasses.replace(state, t=torch.full((4,), 10.0))
-    scenes, launcher = ep.launcher.update(ep.scenes, state)  # every sphere thrown, 6-8 m away
+    scenes, launcher = ep.launcher.update(ep.scenes, state.t, state.p, state.v)  # every sphere thrown, 6-8 m away
     idx = launcher.slots[..., None].expand(-1, -1, 3)
 
     def course(scenes, p):
@@ -338,78 +355,15 @@ def test_homing_spheres_re_aim_at_a_drone_that_moved_until_their_last_metres() -
     moved = dataclasses.replace(state, p=state.p + torch.tensor([0.0, 1.0, 0.0]))  # the drone stepped aside
     passing, _ = course(scenes, moved.p)
     assert bool((passing > 0.3).all())  # the straight course now misses it
-    steered, launcher = launcher.update(scenes, moved)
+    steered, launcher = launcher.update(scenes, moved.t, moved.p, moved.v)
     passing, v = course(steered, moved.p)
     assert bool((passing < 1e-4).all())  # re-aimed dead at it, same speed
     assert torch.allclose(torch.linalg.norm(v, dim=-1), launcher.speed)
     before = steered.sphere_velocity.gather(1, idx)[:, 0]
     ahead = before / torch.linalg.norm(before, dim=-1, keepdim=True) + torch.tensor([0.0, 0.0, 0.3])
     near = dataclasses.replace(moved, p=steered.sphere_center.gather(1, idx)[:, 0] + 1.5 * ahead)  # off its course
-    after, _ = launcher.update(steered, near)
+    after, _ = launcher.update(steered, near.t, near.p, near.v)
     assert torch.equal(after.sphere_velocity.gather(1, idx)[:, 0], before)  # within 2 m: it flies straight on
-
-
-def test_a_share_of_the_spheres_flies_straight_while_the_others_home() -> None:
-    from fly360.sim import reset
-
-    seeds = list(range(40, 104))
-    homing = tiny(launch_count=(3, 3), launch_distance=(6.0, 8.0), launch_homing=(2.0, 2.0))
-    ep0 = sample_episodes(homing, np.random.default_rng(3), seeds, kinds=[HOVER] * 64)
-    ep = sample_episodes(homing.replace(launch_straight_share=0.4), np.random.default_rng(3), seeds, kinds=[HOVER] * 64)
-    straight = ep.launcher.homing == 0.0
-    assert torch.equal(ep0.launcher.directions, ep.launcher.directions)  # the share is drawn after the rest
-    assert bool((ep.launcher.homing[~straight] == 2.0).all()) and not bool((ep0.launcher.homing == 0.0).any())
-    assert 0.25 < float(straight.float().mean()) < 0.55  # 192 spheres, 40% expected
-    state = reset(ep.start, SimConfig(randomize=False))
-    state = dataclasses.replace(state, t=torch.full((64,), 10.0))
-    scenes, launcher = ep.launcher.update(ep.scenes, state)  # every sphere thrown
-    idx = launcher.slots[..., None].expand(-1, -1, 3)
-    moved = dataclasses.replace(state, p=state.p + torch.tensor([0.0, 1.0, 0.0]))
-    steered, _ = launcher.update(scenes, moved)
-    turned = (steered.sphere_velocity.gather(1, idx) != scenes.sphere_velocity.gather(1, idx)).any(-1)
-    assert torch.equal(turned, ~straight)  # only the homing spheres re-aim at the drone that stepped aside
-    with pytest.raises(Fly360Error, match="launch_straight_share"):
-        tiny(launch_straight_share=1.5)
-
-
-def test_homing_spheres_aimed_off_the_drone_keep_their_miss_distance_when_they_re_aim() -> None:
-    from fly360.sim import reset
-
-    seeds = [35, 36, 37]
-    cfg = tiny(launch_count=(2, 2), launch_distance=(6.0, 8.0), launch_homing=(2.0, 2.0), launch_miss=(0.3, 0.6))
-    ep = sample_episodes(cfg, np.random.default_rng(9), seeds, kinds=[HOVER] * 3)
-    state = dataclasses.replace(reset(ep.start, SimConfig(randomize=False)), t=torch.full((3,), 10.0))
-    scenes, launcher = ep.launcher.update(ep.scenes, state)
-    drawn = torch.linalg.norm(launcher.miss[0], dim=-1)  # each sphere's first throw
-    assert torch.equal(launcher.current_miss(), launcher.miss[0])
-    moved = dataclasses.replace(state, p=state.p + torch.tensor([0.0, 1.0, 0.5]))
-    steered, _ = launcher.update(scenes, moved)
-    idx = launcher.slots[..., None].expand(-1, -1, 3)
-    c, v = steered.sphere_center.gather(1, idx), steered.sphere_velocity.gather(1, idx)
-    unit = v / torch.linalg.norm(v, dim=-1, keepdim=True)
-    to_drone = moved.p[:, None] - c
-    passing = torch.linalg.norm(torch.linalg.cross(to_drone, unit, dim=-1), dim=-1)
-    assert torch.allclose(passing, drawn, atol=1e-4)  # re-aimed beside the drone that moved, as far as drawn
-    assert bool(((to_drone * unit).sum(-1) > 0).all())  # still coming at it
-    assert torch.allclose(torch.linalg.norm(v, dim=-1), launcher.speed, atol=1e-5)
-
-
-def test_thrown_path_clearance_leaves_out_spheres_still_homing() -> None:
-    from fly360.sim import reset
-
-    cfg = tiny(launch_count=(1, 1), launch_distance=(6.0, 6.0), launch_homing=(3.0, 3.0))
-    ep = sample_episodes(cfg, np.random.default_rng(3), [41, 42], kinds=[HOVER] * 2)
-    state = dataclasses.replace(reset(ep.start, SimConfig(randomize=False)), t=torch.full((2,), 10.0))
-    thrown, launcher = ep.launcher.update(ep.scenes, state)  # thrown from 6 m at 1.5-6 m/s, dead at the drone
-    far_path, _ = thrown_path_clearance(state.p[None], [thrown], launcher, horizon=100.0)
-    assert bool(torch.isinf(far_path).all())  # 6 m away, still re-aiming
-    near = thrown.moved(torch.full((2,), 1.0) * (3.5 / launcher.speed[:, 0]))  # now 2.5 m away, flying straight
-    path, speed = thrown_path_clearance(state.p[None], [near], launcher, horizon=100.0)
-    radius = near.sphere_radius.gather(1, launcher.slots)[:, 0]
-    assert torch.allclose(path[0], -radius, atol=1e-4)  # on its path: the clearance is minus its radius
-    assert torch.allclose(speed[0], launcher.speed[:, 0])
-    straight = dataclasses.replace(launcher, homing=torch.zeros_like(launcher.homing))
-    assert bool(torch.isfinite(thrown_path_clearance(state.p[None], [thrown], straight, horizon=100.0)[0]).all())
 
 
 def test_batched_clearance_equals_per_step_calls() -> None:
@@ -460,48 +414,15 @@ def test_truncated_windows_keep_the_loss_value_and_checkpointing_keeps_gradients
         assert torch.allclose(a, p.grad, rtol=1e-4, atol=1e-7)
 
 
-def test_pull_term_reaches_the_policy_through_the_rollout() -> None:
-    cfg = tiny(rollout_steps=20)
-    off, g_off = _rollout(cfg)
-    on, g_on = _rollout(cfg, weights=LossWeights(pull=1.0))
-    assert off.terms["pull"] == 0 and on.terms["pull"] > 0
-    assert on.terms["tracking"] == pytest.approx(off.terms["tracking"], rel=1e-6)  # the same rollout, one more term
-    assert on.terms["pull"] == pytest.approx(on.terms["tracking"], rel=1e-6)
-    assert all(torch.isfinite(g).all() for g in g_on)
-    assert any(not torch.allclose(a, b) for a, b in zip(g_on, g_off, strict=True))  # the term changes the gradient
-
-
-def test_hover_tracking_weights_the_hover_episode_of_the_rollout() -> None:
-    cfg = tiny(rollout_steps=20)  # one HOVER and one GOAL episode
-    paper, _ = _rollout(cfg)
-    none, g_none = _rollout(cfg, weights=LossWeights(hover_tracking=0.0))
-    double, _ = _rollout(cfg, weights=LossWeights(hover_tracking=2.0))
-    hover_part = paper.terms["tracking"] - none.terms["tracking"]
-    assert hover_part > 0 and none.terms["tracking"] > 0  # each episode has some tracking error
-    assert double.terms["tracking"] == pytest.approx(paper.terms["tracking"] + hover_part, rel=1e-5)
-    assert none.terms["avoid"] == pytest.approx(paper.terms["avoid"], rel=1e-6)  # the same rollout
-    assert all(torch.isfinite(g).all() for g in g_none)
-
-
-@pytest.mark.parametrize("form", ["lineage", "hover-lineage"])
-def test_leading_window_tracking_forms_change_only_the_tracking_term_of_the_rollout(form: str) -> None:
+def test_the_lineage_tracking_form_changes_only_the_tracking_term_of_the_rollout() -> None:
     cfg = tiny(rollout_steps=36)  # at least the 30-step window
     paper, g_paper = _rollout(cfg)
-    lineage, g_lineage = _rollout(cfg, weights=LossWeights(tracking_form=form))
+    lineage, g_lineage = _rollout(cfg, weights=LossWeights(tracking_form="lineage"))
     assert lineage.terms["tracking"] > 0 and lineage.terms["tracking"] != pytest.approx(paper.terms["tracking"])
     for k in ("avoid", "collide", "velocity_prediction"):
         assert lineage.terms[k] == pytest.approx(paper.terms[k], rel=1e-6)  # the same rollout
     assert all(torch.isfinite(g).all() for g in g_lineage)
     assert any(not torch.allclose(a, b) for a, b in zip(g_lineage, g_paper, strict=True))
-
-
-def test_path_term_reaches_the_policy_through_the_rollout() -> None:
-    cfg = tiny(rollout_steps=20, launch_count=(2, 2), launch_speed=(4.0, 4.0), launch_distance=(3.0, 3.0))
-    off, _ = _rollout(cfg)
-    on, grads = _rollout(cfg, weights=LossWeights(path=1.5))
-    assert off.terms["path"] == 0 and on.terms["path"] > 0
-    assert on.terms["avoid"] == pytest.approx(off.terms["avoid"], rel=1e-6)  # the same rollout, one more term
-    assert all(torch.isfinite(g).all() for g in grads)
 
 
 @pytest.mark.parametrize("yaw", ["fixed-random", "free"])
@@ -654,29 +575,6 @@ def test_init_from_starts_from_a_shipped_policy_and_refuses_another_network(tmp_
         Trainer(other, tmp_path / "other")
     with pytest.raises(Fly360Error, match="not a directory"):
         Trainer(tiny(init_from=str(tmp_path / "nowhere")), tmp_path / "nowhere-run")
-
-
-def test_init_seed_sets_the_initial_weights_and_leaves_the_episodes_to_the_run_seed(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    swapped = Trainer(tiny(seed=0, init_seed=1), tmp_path / "swapped")
-    seed0, seed1 = (Trainer(tiny(seed=s), tmp_path / f"seed{s}") for s in (0, 1))
-    for name, p in seed1.policy.state_dict().items():
-        assert torch.equal(swapped.policy.state_dict()[name], p), name
-    assert any(not torch.equal(a, b) for a, b in zip(seed0.policy.parameters(), seed1.policy.parameters(), strict=True))
-    world_seeds = []
-    draw = trainer_mod.sample_episodes
-
-    def recording(cfg, rng, seeds, **kw):
-        world_seeds.append(seeds)
-        return draw(cfg, rng, seeds, **kw)
-
-    monkeypatch.setattr(trainer_mod, "sample_episodes", recording)
-    for tr in (swapped, seed0, seed1):
-        tr.train_iteration()
-    assert world_seeds[0] == world_seeds[1] != world_seeds[2]
-    with pytest.raises(Fly360Error, match="init_seed must be a non-negative integer, got 0.5"):
-        tiny(init_seed=0.5)
 
 
 def test_weight_average_is_the_moving_average_resumes_exactly_and_is_what_ships(tmp_path: Path) -> None:

@@ -6,8 +6,9 @@ from pathlib import Path
 
 import pytest
 
+from fly360.runs.threads import set_threads
 from fly360.train.config import preset
-from fly360.train.trainer import Trainer, set_threads
+from fly360.train.trainer import Trainer
 
 
 @pytest.mark.slow
@@ -17,10 +18,8 @@ def test_short_run_lowers_validation_loss_and_collisions(tmp_path: Path) -> None
     Same seeds before and after (the validation batch is fixed); the run is deterministic on CPU, but any change
     of the floating-point order (an op fused, gradients summed in another order) sends it down another path, so
     the margins hold for more than one seed. Seeds 0-3 measured a loss of 0.43-0.74x and a collision time of
-    0.28-0.79x the untrained policy's; seed 1 (this test) 0.44x and 0.28x. With the depth noise from a bank
-    (``depth_noise_bank``) seed 1 gave 0.15x and 0.24x, so its margin is not one path's luck; seed 0, this
-    test's seed before, went from 0.59x to 0.95x with it. (In denser clutter, 1.0-1.5, trained policies of four
-    seeds all stayed at ~1.4 s of contact: some hover points there leave little room.)
+    0.28-0.79x the untrained policy's; seed 1 (this test) 0.44x and 0.28x. (In denser clutter, 1.0-1.5, trained
+    policies of four seeds all stayed at ~1.4 s of contact: some hover points there leave little room.)
     """
     set_threads(1)
     cfg = preset(

@@ -1,6 +1,6 @@
 """Camera models and rigs: per-pixel ray directions, projection, and resampling between rigs.
 
-Conventions (design section 2):
+Conventions (docs/architecture.md, Conventions):
 
 * ERP: pixel (i, j) centre at ``lat = pi/2 - pi (i + 0.5) / H``, ``lon = pi - 2 pi (j + 0.5) / W``, direction
   ``(cos lat cos lon, cos lat sin lon, sin lat)`` in the body frame. Values are radial distance.

@@ -7,6 +7,7 @@ import importlib
 import sys
 
 from fly360.errors import Fly360Error
+from fly360.runs import provenance
 
 # Modules exposing ``register(subparsers)``; each adds its sub-commands with ``set_defaults(func=...)``.
 COMMAND_MODULES = (
@@ -38,6 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    provenance.COMMAND = ["fly360", *(sys.argv[1:] if argv is None else argv)]  # what results record
     try:
         return int(args.func(args) or 0)
     except (Fly360Error, FileNotFoundError) as exc:

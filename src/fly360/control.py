@@ -1,9 +1,10 @@
 """Controllers: what turns the drone's situation into a velocity command, for training, benchmark and flight.
 
-A controller gets a :class:`Situation` (drone state, world, goal, limits) and returns heading-frame
-``(u, v_hat)`` (design section 5): the simulator then commands ``k (u - v_hat)``. The learned policies are
-wrapped by :class:`PolicyController`, which renders the policy's own camera rig, encodes the depth and keeps
-the recurrent state; privileged reference controllers (benchmark) implement the same interface.
+A controller gets a :class:`~fly360.sim.views.Situation` (drone state, world, goal, limits) and returns
+heading-frame ``(u, v_hat)`` (docs/architecture.md, Policy input and output): the simulator then commands
+``k (u - v_hat)``. The learned policies are wrapped by :class:`PolicyController`, which renders the policy's own
+camera rig, encodes the depth and keeps the recurrent state; privileged reference controllers (benchmark)
+implement the same interface.
 """
 
 from __future__ import annotations
@@ -16,27 +17,11 @@ from torch import Tensor
 
 from fly360.geometry import world_to_heading
 from fly360.policies import Policy, State, encode_depth
-from fly360.policies.base import NormalBank
 from fly360.render import render
 from fly360.scene.distance import nearest_obstacle, signed_distance
 from fly360.scene.primitives import PAD_POSITION, SceneBatch
-from fly360.sim import DroneState, camera_pose, heading_velocity, observation
-from fly360.sim.views import target_velocity
-
-
-@dataclass(frozen=True)
-class Situation:
-    """Everything a controller may look at for one step of B environments."""
-
-    state: DroneState
-    scenes: SceneBatch  # obstacles at the current instant
-    goal: Tensor  # (B, 3) world position to fly toward / hold
-    max_speed: Tensor  # (B,) m/s, clip of the target velocity
-    safety_radius: Tensor  # (B,) m, the r of the observation
-
-    def observation(self) -> Tensor:
-        """The 10-D policy observation."""
-        return observation(self.state, self.goal, self.max_speed, self.safety_radius)
+from fly360.sim import DroneState, camera_pose, heading_velocity
+from fly360.sim.views import Situation, target_velocity
 
 
 class Controller(Protocol):
@@ -51,12 +36,8 @@ class Controller(Protocol):
 class RenderSettings:
     max_range: float = 30.0  # beyond the encoding's 24 m clamp, so far obstacles read as "far"
     depth_noise: float = 0.0  # std of N(0, .) added to the encoded depth (0.02 in training)
-    # one noise draw per block the network max-pools (so it sees N(0, depth_noise)), not per rendered pixel
-    depth_noise_pooled: bool = False
-    # the noise from a bank of normals drawn once per generator (:class:`NormalBank`: 1/8 of the draws) instead
-    # of drawn afresh every step
-    depth_noise_bank: bool = False
-    backend: str = "cpu"
+    depth_noise_pooled: bool = False  # one noise draw per block the network max-pools, not per rendered pixel
+    backend: str = "cpu"  # fly360.render backend
 
 
 class PolicyController:
@@ -69,7 +50,6 @@ class PolicyController:
         self.settings = settings or RenderSettings()
         self.rig = policy.spec.make_rig()
         self.generator = generator  # the depth noise's; the trainer sets a fresh one per iteration
-        self._normals: NormalBank | None = None  # the noise's bank, drawn from ``generator``
         self.hidden: State | None = None
         self.last_depth: Tensor | None = None  # (B, V, H, W) metres, for logging and videos
         self.checkpoint = False  # training: recompute the network's activations in backward (saves memory)
@@ -104,16 +84,6 @@ class PolicyController:
         b, v, h, w, _ = out.rgb.shape
         return out.rgb.permute(0, 1, 4, 2, 3).reshape(b, 3 * v, h, w)
 
-    @property
-    def noise_source(self) -> torch.Generator | NormalBank | None:
-        """The depth noise's source: the current ``generator``, or with ``depth_noise_bank`` a bank of normals
-        drawn from it (a new bank whenever the generator is replaced)."""
-        if self.generator is None or not self.settings.depth_noise_bank:
-            return self.generator
-        if self._normals is None or self._normals.generator is not self.generator:
-            self._normals = NormalBank(self.generator)
-        return self._normals
-
     def act(self, situation: Situation, depth: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """One decision; ``depth`` (metres) may come from another source (perception backend, real camera).
         For an RGB-input policy ``depth`` is the ``(B, 3, H, W)`` colour image instead (fed as it is)."""
@@ -126,7 +96,7 @@ class PolicyController:
         else:
             self.last_depth = depth.detach()
             block = self.policy.input_pool if self.settings.depth_noise_pooled else 1
-            x = encode_depth(depth.to(p.device, p.dtype), self.settings.depth_noise, self.noise_source, block)
+            x = encode_depth(depth.to(p.device, p.dtype), self.settings.depth_noise, self.generator, block)
         obs = situation.observation().to(p.device, p.dtype)
         if self.checkpoint and torch.is_grad_enabled():
             from torch.utils.checkpoint import checkpoint

@@ -1,4 +1,4 @@
-"""Frames and rotations (design section 2).
+"""Frames and rotations (docs/architecture.md, Conventions).
 
 World frame: right-handed, z up. Body frame FLU. Attitude ``R = Rz(yaw) Ry(pitch) Rx(roll)`` maps body
 vectors to world vectors. All functions are batched over leading dimensions and work on torch tensors;

@@ -59,8 +59,9 @@ def success_interval(successes: int, trials: int, z: float = Z95) -> tuple[float
 
     Why it is reported: 80 trials pin an SR near one half down only to about +-11 points, and closed-loop
     trials are chaotic, so a numerically different run of one policy on the same worlds (bf16 against fp32
-    convolutions) moved a set of 80 by 12 trials (docs/training-log.md, eighteenth session). Wilson's interval,
-    unlike the normal one, stays inside [0, 1] and does not collapse to a point at 0/n or n/n.
+    convolutions) moved a set of 80 by 12 trials (docs/experiments.md, "bf16 against fp32 convolutions in the
+    benchmark"). Wilson's interval, unlike the normal one, stays inside [0, 1] and does not collapse to a point at
+    0/n or n/n.
     """
     if trials < 1 or not 0 <= successes <= trials:
         raise ValueError(f"success_interval needs 0 <= successes <= trials and trials >= 1, got {successes}/{trials}")

@@ -20,7 +20,8 @@ from fly360.bench.methods import REFERENCES, make_controller
 from fly360.bench.metrics import episode_metrics, summarize
 from fly360.control import Controller
 from fly360.errors import Fly360Error, require_number
-from fly360.outputs import output_dir
+from fly360.runs.folders import output_dir
+from fly360.runs.provenance import provenance
 from fly360.scene.io import save_scene
 from fly360.sim import up_vector
 from fly360.tasks import TaskBatch, TaskSpec
@@ -179,9 +180,10 @@ def save(result: Run, out: str | Path) -> Path:
         "summary": result.summary,
         "episodes": result.episodes,
         "layouts": [lay.to_dict() for lay in b.layouts],
-        "launches": b.launcher.launches.sum(1).tolist(),
+        "launches": b.launcher.throws.sum(1).tolist(),
         "wall_s": round(result.wall_s, 3),
         "line": result.line(),
+        "provenance": provenance(),
     }
     path = out / "results.json"
     path.write_text(json.dumps(doc, indent=1))

@@ -22,7 +22,7 @@ from fly360.bench.protocol import Setting, run
 from fly360.cameras import dual_fisheye_rig
 from fly360.control import Controller, Situation
 from fly360.errors import Fly360Error
-from fly360.outputs import write_report
+from fly360.runs.folders import write_report
 from fly360.tasks import TaskSpec
 
 SCENARIOS = {  # the paper's two real-world scenarios, in the closest simulated settings

@@ -16,6 +16,7 @@ from fly360.bench.methods import REFERENCES
 from fly360.bench.protocol import Run, Setting, run, save
 from fly360.errors import Fly360Error
 from fly360.policies.checkpoint import FORMAT as POLICY_FORMAT
+from fly360.runs.provenance import provenance
 from fly360.tasks import TaskSpec
 
 GAMMAS = (0.0, 0.05, 0.1, 0.2)
@@ -126,7 +127,7 @@ def run_suite(name: str, out: str | Path, *, checkpoints: str | Path | None = No
     doc = {"suite": name, "trials": trials, "seed": seed, "duration": duration, "methods": wanted, "tasks": tasks,
            "runs": rows,
            "depth": depth, "depth_checkpoint": depth_checkpoint,
-           "wall_s": round(time.perf_counter() - start, 3)}  # fmt: skip
+           "wall_s": round(time.perf_counter() - start, 3), "provenance": provenance()}  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
     (out / "suite.json").write_text(json.dumps(doc, indent=1))
     from fly360.bench.tables import write_tables

@@ -1,4 +1,4 @@
-"""Frame conversions between fly360's frames and MAVLink's, written out explicitly (design section 2).
+"""Frame conversions between fly360's frames and MAVLink's, written out explicitly (docs/architecture.md, Conventions).
 
 fly360 works in a world frame ENU-like, z up (x east, y north) with body FLU (x forward, y left, z up).
 MAVLink autopilots use a local NED frame (x north, y east, z down) with body FRD (x forward, y right, z down).

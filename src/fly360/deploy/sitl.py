@@ -46,7 +46,7 @@ from fly360.deploy.mavlink import _mavutil, autopilot_by_name
 from fly360.errors import Fly360Error
 from fly360.render import render
 from fly360.sim import SimConfig, attitude, heading_velocity, reset, resolve_collisions, step
-from fly360.tasks.launcher import Launcher, LaunchSettings
+from fly360.sim.launcher import Launcher, LaunchSettings
 
 TYPE_MASK_VELOCITY = 8 | 16 | 32
 TYPE_MASK_YAW = 1024
@@ -116,8 +116,7 @@ class Sitl:
         self.generator = torch.Generator().manual_seed(cfg.seed)
         self.sim_cfg = SimConfig(yaw_mode="track", randomize=cfg.randomize)
         settings = LaunchSettings(cfg.objects, cfg.obstacle_radius, cfg.obstacle_speed, first=cfg.first_launch)
-        self.launcher = Launcher(SceneBatch.from_scenes([scene]), settings, self.generator)
-        self.scenes = self.launcher.scenes
+        self.scenes, self.launcher = Launcher.fixed(SceneBatch.from_scenes([scene]), settings, self.generator)
         p0 = torch.tensor(np.asarray(start, np.float32))[None]
         self.state = reset(p0, self.sim_cfg, generator=self.generator)
         self.start_position = np.asarray(start, np.float64)  # where the vehicle started (world ENU)
@@ -321,9 +320,9 @@ class Sitl:
         if hit:
             self.stats["collision_time"] += dt
         self.state = replace(s, in_collision=torch.tensor([hit]))
-        launches = int(self.launcher.launches.sum())
-        self.scenes = self.launcher.update(scenes, s.t, s.p, s.v)
-        self.stats["launches"] += int(self.launcher.launches.sum()) - launches
+        launches = int(self.launcher.throws.sum())
+        self.scenes, self.launcher = self.launcher.update(scenes, s.t, s.p, s.v)
+        self.stats["launches"] += int(self.launcher.throws.sum()) - launches
         self.t += dt
 
     def _write(self, kind: str, **fields) -> None:

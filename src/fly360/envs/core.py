@@ -1,12 +1,12 @@
 """Gymnasium environments over the batched task simulator (one :class:`~fly360.tasks.TaskBatch` of N trials).
 
-Observation (dict): ``depth`` -- metric depth ``(V, H, W)`` of the chosen rig (ERP 64x128 by default, in
-metres, clipped to ``max_range``); ``state`` -- the policy's 10-D observation (design section 5). Action:
-the heading-frame velocity setpoint ``u`` (3,), m/s; the velocity estimate is the true heading velocity, so
-the simulator commands ``k (u - v)``. Reward: minus the per-step training-loss terms (``fly360.train.losses``
-weights: velocity tracking, obstacle proximity and collision weighted by the approach speed, acceleration
-and jerk). A trial continues after a collision (the paper's protocol), so ``terminated`` is always False
-unless ``terminate_on_collision``; ``truncated`` is True when the episode's time is up.
+Observation (dict): ``depth`` -- metric depth ``(V, H, W)`` of the chosen rig (ERP 64x128 by default, in metres,
+clipped to ``max_range``); ``state`` -- the policy's 10-D observation (docs/architecture.md, Policy input and
+output). Action: the heading-frame velocity setpoint ``u`` (3,), m/s; the velocity estimate is the true heading
+velocity, so the simulator commands ``k (u - v)``. Reward: minus the per-step training-loss terms
+(``fly360.train.losses`` weights: velocity tracking, obstacle proximity and collision weighted by the approach
+speed, acceleration and jerk). A trial continues after a collision (the paper's protocol), so ``terminated`` is
+always False unless ``terminate_on_collision``; ``truncated`` is True when the episode's time is up.
 """
 
 from __future__ import annotations

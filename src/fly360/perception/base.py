@@ -1,6 +1,6 @@
 """The one interface every depth backend implements: an RGB ERP panorama batch in, metric distance out.
 
-Backends never normalise a depth map per frame (design section 2): what comes out is radial distance in
+Backends never normalise a depth map per frame (docs/architecture.md, Conventions): what comes out is radial distance in
 metres along each ERP ray, ready for the policy's encoding ``3 / clamp(d, 0.3, 24) - 0.6``.
 """
 
@@ -17,7 +17,7 @@ from fly360.errors import Fly360Error
 
 @dataclass(frozen=True)
 class Panorama:
-    """A batch of ERP panoramas (row 0 at the top, centre column forward; design section 2).
+    """A batch of ERP panoramas (row 0 at the top, centre column forward; docs/architecture.md, Conventions).
 
     ``rgb (B, 3, H, W)`` float in [0, 1]. ``depth (B, H, W)`` is the simulator's radial distance in metres
     for the same pixels; only the ``oracle`` backend (and accuracy evaluation) may look at it.

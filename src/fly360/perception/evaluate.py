@@ -20,12 +20,12 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from fly360 import outputs
 from fly360.cameras import erp_rig
 from fly360.errors import Fly360Error, require_number
 from fly360.geometry import rpy_deg_matrix
 from fly360.perception.base import DepthBackend, Panorama
 from fly360.render import render
+from fly360.runs import folders as outputs
 from fly360.scene.generators import generate
 from fly360.scene.primitives import Scene, SceneBatch
 from fly360.tasks.placement import FreeSpace

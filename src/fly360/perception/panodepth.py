@@ -1,7 +1,7 @@
 """``panodepth``: a small panoramic depth network (RGB ERP in, metric radial distance out) and its backend.
 
 Network: a U-Net (stride-2 encoder, nearest-upsampling decoder with skip connections) whose every 3x3 conv
-is preceded by :class:`~fly360.policies.convgru.SphericalPad` (circular in longitude, reflected over the
+is preceded by :class:`~fly360.spherical.SphericalPad` (circular in longitude, reflected over the
 poles), so the seam at longitude +-180 degrees and the poles are not borders. Two fixed input channels give
 the latitude (sin and cos of each row's elevation), since where a pixel sits in the panorama says much about
 its likely distance (ground below, sky above) even with the body tilted.
@@ -26,10 +26,11 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from fly360 import __version__, checkpoint_files
+from fly360 import __version__
 from fly360.errors import Fly360Error
 from fly360.perception.base import Panorama, check_rgb
-from fly360.policies.convgru import SphericalPad
+from fly360.runs import checkpoint as checkpoint_files
+from fly360.spherical import SphericalPad
 
 FORMAT = "fly360-panodepth"
 FORMAT_VERSION = 1

@@ -45,9 +45,9 @@ from fly360.perception.panodepth import (
     load_network,
     save_network,
 )
+from fly360.runs.checkpoint import atomic_directory, check_resumable, optimizer_tensors, restore_optimizer
+from fly360.runs.log import LOG_NAME, RunLog, read_log
 from fly360.stopping import StopRequest
-from fly360.train.checkpoint import atomic_directory, check_resumable, optimizer_tensors, restore_optimizer
-from fly360.train.runlog import LOG_NAME, RunLog, read_log
 
 PRESETS = ("standard", "tiny")
 VALIDATION_SEED = 360_2026  # the fixed validation panoramas (``train`` worlds, a seed stream of their own)
@@ -177,7 +177,7 @@ class DepthTrainer:
     """One ``fly360 train-depth`` run in ``run_dir``."""
 
     def __init__(self, cfg: DepthTrainConfig, run_dir: str | Path, *, resume: bool = False) -> None:
-        from fly360.train.trainer import set_threads
+        from fly360.runs.threads import set_threads
 
         self.cfg, self.run_dir = cfg, Path(run_dir)
         if cfg.threads:

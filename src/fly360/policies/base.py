@@ -1,19 +1,17 @@
 """What every policy shares: the input spec it declares, the depth encoding, and the recurrent-state API.
 
-Policy I/O (design section 5): encoded depth ``(B, C, H, W)`` for the policy's rig (``C`` = number of views)
-and the 10-D observation ``[target velocity (3), velocity (3), up vector (3), safety radius (1)]`` in the
-heading frame; output 6 numbers ``[u (3), v_hat (3)]``. The recurrent state is a tuple of tensors, each with
-the batch in dim 0, so one :meth:`Policy.reset` serves every network (GRU ``(B, H)``, LSTM ``(B, L, H)``,
-none for the feed-forward head).
+Policy I/O (docs/architecture.md, Policy input and output): encoded depth ``(B, C, H, W)`` for the policy's rig
+(``C`` = number of views) and the 10-D observation ``[target velocity (3), velocity (3), up vector (3), safety
+radius (1)]`` in the heading frame; output 6 numbers ``[u (3), v_hat (3)]``. The recurrent state is a tuple of
+tensors, each with the batch in dim 0, so one :meth:`Policy.reset` serves every network (GRU ``(B, H)``, LSTM
+``(B, L, H)``, none for the feed-forward head).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
-import numpy as np
 import torch
 from torch import Tensor, nn
 
@@ -27,48 +25,14 @@ DEPTH_MIN, DEPTH_MAX = 0.3, 24.0
 State = tuple[Tensor, ...]
 
 
-class NormalBank:
-    """Standard normals drawn in bulk from one generator; each :meth:`take` is a window of them at a random offset.
-
-    Within a take the values are independent N(0, 1), as ``torch.randn`` gives them. Two takes may share values,
-    moved to other pixels (and other drones). Why: ``torch.randn`` on the CPU runs a Mersenne twister at about
-    4 ns a value, so fresh per-pixel depth noise for 16 images of 64x128 cost 0.55 ms a step, 4% of a ``quick``
-    training iteration; the bank holds ``windows`` takes' worth, drawn at the first take, so a 128-step rollout
-    draws 1/8 as many. Offsets come from a NumPy stream seeded by the generator (no device round trip).
-    """
-
-    def __init__(self, generator: torch.Generator, windows: int = 16) -> None:
-        if windows < 1:
-            raise Fly360Error(f"NormalBank: windows must be >= 1, got {windows}")
-        self.generator, self.windows = generator, int(windows)
-        self._offsets = np.random.default_rng(generator.initial_seed())
-        self._bank: Tensor | None = None
-
-    def take(self, shape: tuple[int, ...] | torch.Size, dtype: torch.dtype, device: torch.device) -> Tensor:
-        """``shape`` standard normals: a contiguous window of the bank (drawn, or drawn again if too small)."""
-        n, bank = math.prod(shape), self._bank
-        if bank is None or bank.numel() < n or bank.dtype != dtype or bank.device != torch.device(device):
-            bank = self._bank = torch.randn(self.windows * n, generator=self.generator, dtype=dtype, device=device)
-        start = int(self._offsets.integers(0, bank.numel() - n + 1))
-        return bank[start : start + n].view(tuple(shape))
-
-
-NoiseSource = torch.Generator | NormalBank | None
-
-
-def _standard_normals(shape: tuple[int, ...], source: NoiseSource, like: Tensor) -> Tensor:
-    if isinstance(source, NormalBank):
-        return source.take(shape, like.dtype, like.device)
-    return torch.randn(shape, generator=source, dtype=like.dtype, device=like.device)
-
-
-def encode_depth(depth: Tensor, noise_std: float = 0.0, generator: NoiseSource = None, noise_block: int = 1) -> Tensor:
-    """Metric depth (m) -> policy input, ``3 / clamp(d, 0.3, 24) - 0.6`` (design section 2).
+def encode_depth(
+    depth: Tensor, noise_std: float = 0.0, generator: torch.Generator | None = None, noise_block: int = 1
+) -> Tensor:
+    """Metric depth (m) -> policy input, ``3 / clamp(d, 0.3, 24) - 0.6`` (docs/architecture.md, Conventions).
 
     The trainer and every runtime call this before the policy. NaN/inf (no measurement) read as max range;
     the depth map is never normalised per frame. ``noise_std`` adds N(0, std) noise to the encoded value
-    (0.02 in training), drawn from ``generator`` (a ``torch.Generator``, or a :class:`NormalBank`: cheaper
-    draws, off in every training preset, ``depth_noise_bank``). With ``noise_block = k`` one draw is shared by
+    (0.02 in training), drawn from ``generator``. With ``noise_block = k`` one draw is shared by
     each k x k block of pixels: a network that max-pools its input by k then sees N(0, std) on each of its
     input pixels, where independent draws per pixel would reach it as the max of k * k of them (for k = 4: a
     bias of +1.77 std, and 0.55 of the spread). H and W must then be multiples of k.
@@ -79,11 +43,11 @@ def encode_depth(depth: Tensor, noise_std: float = 0.0, generator: NoiseSource =
     if noise_std <= 0:
         return x
     if noise_block == 1:
-        return x.add_(_standard_normals(tuple(x.shape), generator, x), alpha=noise_std)
+        return x.add_(torch.randn(x.shape, generator=generator, dtype=x.dtype, device=x.device), alpha=noise_std)
     k, (*lead, h, w) = int(noise_block), x.shape
     if k < 1 or h % k or w % k:
         raise Fly360Error(f"encode_depth: noise_block {noise_block} must be >= 1 and divide the image {h}x{w}")
-    noise = _standard_normals((*lead, h // k, w // k), generator, x)
+    noise = torch.randn((*lead, h // k, w // k), generator=generator, dtype=x.dtype, device=x.device)
     return x.add_(noise[..., :, None, :, None].expand(*lead, h // k, k, w // k, k).reshape(x.shape), alpha=noise_std)
 
 

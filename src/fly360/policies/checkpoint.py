@@ -12,10 +12,11 @@ from typing import Any
 
 import torch
 
-from fly360 import __version__, checkpoint_files
+from fly360 import __version__
 from fly360.errors import Fly360Error
 from fly360.policies.base import Policy
 from fly360.policies.registry import build
+from fly360.runs import checkpoint as checkpoint_files
 
 FORMAT = "fly360-policy"
 FORMAT_VERSION = 1

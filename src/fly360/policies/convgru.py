@@ -21,31 +21,12 @@ from torch import Tensor, nn
 
 from fly360.errors import Fly360Error
 from fly360.policies.base import ACTION_DIM, OBS_DIM, BlockMax, InputSpec, Policy, State
-from fly360.policies.sphereconv import SphereConv2d
+from fly360.spherical import SphereConv2d, SphericalPad
 
 Padding = Literal["sphere", "zeros", "none"]
 PADDINGS = ("sphere", "zeros", "none")
 LayerDef = tuple[Literal["sphere", "conv"], int, int, int]  # (kind, out_channels, kernel, stride)
 NEG_SLOPE = 0.05
-
-
-class SphericalPad(nn.Module):
-    """Pad an ERP feature map by ``p``: circular in longitude, reflected over the pole in latitude.
-
-    The row above row 0 is row 0 seen from the other side of the pole (longitude + pi), so a planar conv on
-    an ERP map sees the true neighbours at the seam and at the poles.
-    """
-
-    def __init__(self, p: int) -> None:
-        super().__init__()
-        self.p = p
-
-    def forward(self, x: Tensor) -> Tensor:
-        p, w = self.p, x.shape[-1]
-        top = torch.roll(x[..., :p, :].flip(-2), w // 2, -1)
-        bottom = torch.roll(x[..., -p:, :].flip(-2), w // 2, -1)
-        x = torch.cat([top, x, bottom], -2)
-        return torch.cat([x[..., -p:], x, x[..., :p]], -1)
 
 
 def _conv(in_ch: int, out_ch: int, k: int, s: int, padding: Padding) -> list[nn.Module]:

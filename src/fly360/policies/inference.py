@@ -5,7 +5,7 @@ state API as the source policy, and is a snapshot of its weights (re-run after c
 checkpoints and export are untouched. What it changes, measured in ``docs/performance.md`` (Policy networks):
 
 * The encoder runs in NHWC (channels-last) layout from end to end, so no layer permutes its input.
-* SphereConv is :class:`~fly360.policies.sphereconv.SphereConv2d`'s own bilinear sampling table, applied as
+* SphereConv is :class:`~fly360.spherical.SphereConv2d`'s own bilinear sampling table, applied as
   ``embedding_bag`` (or one CSR product for a single-channel input), then one GEMM with the LeakyReLU fused
   into it (oneDNN post-op).
 * The spherical padding is one precomputed row gather (the index map of :class:`SphericalPad` itself).
@@ -34,8 +34,8 @@ from torch import Tensor, nn
 
 from fly360.errors import Fly360Error
 from fly360.policies.base import Policy, State, block_max
-from fly360.policies.convgru import NEG_SLOPE, ConvGRUPolicy, SphericalPad, motion_input
-from fly360.policies.sphereconv import SphereConv2d, _csr_matrix, _int32_csr
+from fly360.policies.convgru import NEG_SLOPE, ConvGRUPolicy, motion_input
+from fly360.spherical import SphereConv2d, SphericalPad, _csr_matrix, _int32_csr
 
 ConvDtype = Literal["float32", "bfloat16"]
 ProjDtype = Literal["float32", "float16", "bfloat16", "int8"]

@@ -21,6 +21,7 @@ from typing import Any
 from fly360.errors import Fly360Error
 from fly360.policies.base import InputSpec, Policy
 from fly360.policies.convgru import ConvGRUPolicy, LayerDef, Padding
+from fly360.policies.joint import build_joint
 from fly360.policies.mixtransformer import ViTPolicy
 
 FLY360_LAYERS: list[LayerDef] = [
@@ -80,8 +81,6 @@ def fly360_joint(
     ``"shipped"`` for ``weights/panodepth``) to start the depth part from, ``""`` for random; ``recompute``:
     1 recomputes the depth network's activations in the backward pass (memory), 0 stores them.
     """
-    from fly360.policies.joint import build_joint  # lazy: fly360.perception imports this package
-
     return build_joint(height, width, padding, hidden, pool, depth_channels, depth_init, recompute, FLY360_LAYERS)
 
 

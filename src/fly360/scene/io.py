@@ -1,4 +1,4 @@
-"""Scene files (design section 3): JSON read/write with validation.
+"""Scene files (docs/architecture.md, Scene files): JSON read/write with validation.
 
 Every bad file is refused with :class:`Fly360Error` naming the file, the entry (``cylinders[3].radius``)
 and the problem. Policy decisions:

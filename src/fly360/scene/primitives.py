@@ -1,4 +1,4 @@
-"""Scene primitives (design section 3) and the padded batch every backend consumes.
+"""Scene primitives (docs/architecture.md, Scene files) and the padded batch every backend consumes.
 
 ``Scene`` is the editable, file-shaped description of one world (lists of small dataclasses).
 ``SceneBatch`` packs B scenes into padded torch tensors: the renderer (numba reads them as numpy views,

@@ -1,4 +1,4 @@
-"""Batched differentiable drone simulator: state, step, clearance, collision response (design section 4).
+"""Batched differentiable drone simulator: state, step, clearance, collision response (docs/architecture.md, Simulator).
 
 Brax-like: :class:`DroneState` is an immutable batch of B drones and every function is pure::
 

@@ -2,12 +2,11 @@
 
 The nearest-point search is not differentiated: it runs under ``no_grad`` and the distance is rebuilt
 as ``(x - q) . n`` with the nearest point ``q`` and outward normal ``n`` held constant, so the gradient
-w.r.t. the drone position is the normal (design section 4).
+w.r.t. the drone position is the normal (docs/architecture.md, Simulator).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
@@ -76,30 +75,3 @@ def clearance(p_prev: Tensor, p_next: Tensor, scenes: SceneBatch, substeps: int 
         obstacle_velocity=near.velocity.gather(1, k3)[:, 0],
         fraction=s[k[:, 0]],
     )
-
-
-def path_clearance(
-    p: Tensor, centre: Tensor, velocity: Tensor, radius: Tensor, horizon: float, *, min_speed: float = 0.1
-) -> tuple[Tensor, Tensor]:
-    """Sideways clearance of drones ``p`` ``(..., 3)`` from the straight flight paths of spheres ``(..., K, ...)``.
-
-    For each sphere: the distance from the drone to the line the sphere flies along, minus its radius, and the
-    time until the sphere is level with the drone (``(p - c) . v / |v|^2``). Returns ``(distance, time)``,
-    both ``(..., K)``; spheres slower than ``min_speed`` (parked, static) and those level with or past the
-    drone, or more than ``horizon`` seconds away from it, get ``+inf`` distance.
-
-    Only the distance carries a gradient, and only sideways: moving along the line does not change it. A loss
-    on it rewards stepping out of a sphere's way and nothing for running ahead of it, where the gradient of the
-    nearest-point clearance points straight away from a sphere coming head-on (``LossWeights.path``; tried in
-    ``docs/training-log.md``, seventh session).
-    """
-    offset = p[..., None, :] - centre.detach()
-    v = velocity.detach()
-    speed2 = (v * v).sum(-1)
-    moving = speed2 > min_speed**2
-    time = (offset.detach() * v).sum(-1) / speed2.clamp_min(min_speed**2)
-    side = offset - time[..., None] * v  # the component perpendicular to the flight
-    dist = torch.sqrt((side * side).sum(-1) + 1e-12) - radius.detach()
-    ahead = moving & (time > 0) & (time <= horizon)
-    never = torch.full_like(dist, math.inf)
-    return torch.where(ahead, dist, never), torch.where(ahead, time, never)

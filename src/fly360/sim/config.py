@@ -1,4 +1,4 @@
-"""Every constant of the drone model (design section 4) in one frozen dataclass."""
+"""Every constant of the drone model (docs/architecture.md, Simulator) in one frozen dataclass."""
 
 from __future__ import annotations
 

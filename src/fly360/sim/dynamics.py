@@ -1,4 +1,4 @@
-"""One control step of the differentiable point-mass drone (design section 4), as a pure function."""
+"""One control step of the differentiable point-mass drone (docs/architecture.md, Simulator), as a pure function."""
 
 from __future__ import annotations
 

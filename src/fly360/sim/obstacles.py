@@ -101,15 +101,13 @@ def random_directions(
 
 def launch_toward(
     target: Tensor, directions: Tensor, speed: float | Tensor, distance: float | Tensor,
-    target_velocity: Tensor | None = None, miss: Tensor | None = None,
+    target_velocity: Tensor | None = None,
 ) -> tuple[Tensor, Tensor]:  # fmt: skip
     """Start points and velocities of obstacles thrown at ``target`` ``(B, 3)`` from ``directions`` ``(B, K, 3)``.
 
     Each obstacle starts ``distance`` away along its direction and flies straight at the target with ``speed``.
     With ``target_velocity`` ``(B, 3)`` it aims where a target moving at constant velocity will be (intercept
-    course), so a moving drone is threatened as much as a hovering one. ``miss`` ``(B, K, 3)`` shifts the whole
-    throw sideways (its component along the throw is dropped): the obstacle then passes a target that holds
-    still at exactly that distance.
+    course), so a moving drone is threatened as much as a hovering one.
     """
     kw = {"dtype": target.dtype, "device": target.device}
     speed = torch.as_tensor(speed, **kw).expand(directions.shape[:-1])[..., None]
@@ -117,8 +115,6 @@ def launch_toward(
     if bool((speed <= 0).any()) or bool((distance <= 0).any()):
         raise Fly360Error("launch_toward: speed and distance must be positive")
     centre = target[:, None, :].expand_as(directions)
-    if miss is not None:
-        centre = centre + miss - (miss * directions).sum(-1, keepdim=True) * directions
     start = centre + directions * distance
     aim = centre
     if target_velocity is not None:

@@ -1,11 +1,15 @@
-"""What the policy, the trainer and the renderer read off a :class:`DroneState`."""
+"""What the policy, the trainer and the renderer read off a :class:`DroneState`, and the :class:`Situation` a
+controller decides on."""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
 from fly360.geometry import rotation_from_up_and_yaw, world_to_heading
+from fly360.scene.primitives import SceneBatch
 from fly360.sim.state import DroneState
 
 OBSERVATION_SIZE = 10
@@ -38,7 +42,7 @@ def target_velocity(state: DroneState, goal: Tensor, max_speed: Tensor | float) 
 
 
 def observation(state: DroneState, goal: Tensor, max_speed: Tensor | float, radius: Tensor | float) -> Tensor:
-    """The policy's 10-D input (design section 5), everything in the heading frame.
+    """The policy's 10-D input (docs/architecture.md, Policy input and output), everything in the heading frame.
 
     ``[target velocity (3), velocity (3), up vector (3), safety radius (1)]``; the up vector is the
     body z axis expressed in the heading frame, i.e. the tilt, independent of yaw.
@@ -52,3 +56,18 @@ def observation(state: DroneState, goal: Tensor, max_speed: Tensor | float, radi
 def camera_pose(state: DroneState) -> tuple[Tensor, Tensor]:
     """``(position (B, 3), body-to-world rotation (B, 3, 3))`` for the renderer (not differentiated)."""
     return state.p.detach(), attitude(state).detach()
+
+
+@dataclass(frozen=True)
+class Situation:
+    """Everything a controller may look at for one step of B environments."""
+
+    state: DroneState
+    scenes: SceneBatch  # obstacles at the current instant
+    goal: Tensor  # (B, 3) world position to fly toward / hold
+    max_speed: Tensor  # (B,) m/s, clip of the target velocity
+    safety_radius: Tensor  # (B,) m, the r of the observation
+
+    def observation(self) -> Tensor:
+        """The 10-D policy observation."""
+        return observation(self.state, self.goal, self.max_speed, self.safety_radius)

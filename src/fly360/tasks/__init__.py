@@ -1,4 +1,4 @@
-"""The benchmark tasks (design section 7): hover, follow and film, in any world, batched over trials.
+"""The benchmark tasks: hover, follow and film, in any world, batched over trials (docs/architecture.md).
 
 ``TaskSpec`` names a setting; :class:`TaskBatch` builds B trials of it (world, layout, launched obstacles)
 and steps them with the simulator: ``reset()`` gives the controllers' :class:`~fly360.control.Situation`,

@@ -9,12 +9,12 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from fly360.control import Situation
 from fly360.errors import require_number
 from fly360.scene.distance import nearest_obstacle
 from fly360.scene.primitives import Scene, SceneBatch
 from fly360.sim import DroneState, SimConfig, reset, resolve_collisions, sample_dt, step
-from fly360.tasks.launcher import Launcher
+from fly360.sim.launcher import Launcher
+from fly360.sim.views import Situation
 from fly360.tasks.layout import Layout
 from fly360.tasks.paths import PathBatch
 from fly360.tasks.placement import FreeSpace
@@ -112,15 +112,15 @@ class TaskBatch:
         """Where launched spheres are thrown: at the drone (intercept course) or at the goal path ahead."""
         if TASKS[self.spec.task].aim == "drone":
             return state.p, state.v
-        lead_time = self.launcher.settings.distance / self.launcher.settings.speed
+        settings = self.spec.launch_settings()
+        lead_time = settings.distance / settings.speed
         return self.goal(state.t + lead_time), None
 
     # --- episode ----------------------------------------------------------------------------------------
     def reset(self) -> Situation:
         """Start (or restart) every trial from its layout's start, facing the subject."""
         self.generator = torch.Generator().manual_seed(self.torch_seed)
-        self.launcher = Launcher(self.static, self.spec.launch_settings(), self.generator)
-        self.scenes = self.launcher.scenes
+        self.scenes, self.launcher = Launcher.fixed(self.static, self.spec.launch_settings(), self.generator)
         start = self.goal(torch.zeros(self.trials))
         yaw = self.yaw_command(start, torch.zeros(self.trials))
         self.state = reset(start, self.cfg, yaw=yaw, generator=self.generator)
@@ -144,7 +144,7 @@ class TaskBatch:
         hit = state.in_collision | swept
         state = replace(state, collision_time=ct_prev + dt * hit, in_collision=hit)
         aim, aim_v = self.aim(state)
-        scenes = self.launcher.update(scenes, state.t, aim, aim_v)
+        scenes, self.launcher = self.launcher.update(scenes, state.t, aim, aim_v)
         near = nearest_obstacle(state.p[:, None], scenes)
         self.state, self.scenes = state, scenes
         self.step_count += 1

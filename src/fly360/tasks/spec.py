@@ -14,8 +14,8 @@ from fly360.errors import Fly360Error, require_number
 from fly360.scene.generators import EVAL_ENVS, generate
 from fly360.scene.io import load_scene
 from fly360.scene.primitives import Scene
+from fly360.sim.launcher import LaunchSettings
 from fly360.tasks import film, follow, hover
-from fly360.tasks.launcher import LaunchSettings
 from fly360.tasks.layout import Layout
 from fly360.tasks.placement import FreeSpace
 
@@ -47,7 +47,7 @@ class TaskSpec:
 
     task: str
     env: str = "park"
-    scene_file: str | None = None  # a user's scene (design section 3) instead of the procedural ``env``
+    scene_file: str | None = None  # a user's scene file (docs/architecture.md) instead of the procedural ``env``
     objects: int | None = None  # launched spheres (K)
     speed: float | None = None  # hover / film: obstacle speed; follow: target speed (m/s)
     radius: float = 0.3  # launched sphere radius (m)

@@ -10,9 +10,6 @@ Layout of ``RUN/checkpoint/``: ``policy/`` (model.safetensors + config.json), wi
 from __future__ import annotations
 
 import json
-import shutil
-from collections.abc import Iterable, Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +19,7 @@ from torch.optim.swa_utils import AveragedModel
 
 from fly360.errors import Fly360Error
 from fly360.policies import Policy, save
+from fly360.runs.checkpoint import atomic_directory, optimizer_tensors, restore_optimizer
 
 CHECKPOINT_DIR = "checkpoint"
 STATE_TENSORS, STATE_JSON = "trainer.safetensors", "trainer.json"
@@ -52,37 +50,6 @@ def save_checkpoint(
         save_file(tensors, str(tmp / STATE_TENSORS))
         meta = {"format": "fly360-trainer", "format_version": 1, "param_groups": sd["param_groups"], **info}
         (tmp / STATE_JSON).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
-    return final
-
-
-@contextmanager
-def atomic_directory(final: Path) -> Iterator[Path]:
-    """Yield the path ``FINAL.tmp`` (absent: the caller creates it) to write a directory into; when the block
-    ends without an error it replaces ``final`` (:func:`replace_directory`), after an error it is removed and
-    ``final`` is left as it was."""
-    tmp = final.with_name(f"{final.name}.tmp")
-    if tmp.exists():  # left by a killed writer
-        shutil.rmtree(tmp)
-    try:
-        yield tmp
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    replace_directory(tmp, final)
-
-
-def replace_directory(tmp: Path, final: Path) -> Path:
-    """Put the fully written directory ``tmp`` in place of ``final`` so a reader never sees a half-written one
-    (a killed run keeps the previous checkpoint, or the new one)."""
-    if final.exists():
-        old = final.with_name(f"{final.name}.old")
-        if old.exists():
-            shutil.rmtree(old)
-        final.rename(old)
-        tmp.rename(final)
-        shutil.rmtree(old)
-    else:
-        tmp.rename(final)
     return final
 
 
@@ -135,40 +102,3 @@ def load_checkpoint(
     if "rng.torch_cuda" in tensors and torch.cuda.is_available():
         torch.cuda.set_rng_state(tensors["rng.torch_cuda"])
     return meta
-
-
-def optimizer_tensors(state_dict: dict[str, Any]) -> dict[str, torch.Tensor]:
-    """An optimiser ``state_dict()``'s per-parameter state as safetensors entries ``opt.<param index>.<key>``."""
-    return {
-        f"opt.{idx}.{key}": torch.as_tensor(value).detach().cpu().contiguous()
-        for idx, st in state_dict["state"].items()
-        for key, value in st.items()
-    }
-
-
-def restore_optimizer(
-    optimizer: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], param_groups: list, ck: Path
-) -> None:
-    """Load the ``opt.*`` entries of ``tensors`` (other entries are ignored) and ``param_groups`` into
-    ``optimizer``; state that does not fit its parameters is a clear error naming the checkpoint ``ck``."""
-    state: dict[int, dict[str, torch.Tensor]] = {}
-    for name, value in tensors.items():
-        if name.startswith("opt."):
-            _, idx, key = name.split(".", 2)
-            state.setdefault(int(idx), {})[key] = value
-    try:
-        optimizer.load_state_dict({"state": state, "param_groups": param_groups})
-    except (ValueError, KeyError) as exc:
-        raise Fly360Error(f"{ck}: optimiser state does not fit this network ({exc}): use a new --out") from None
-
-
-def check_resumable(saved: dict[str, Any], new: dict[str, Any], resumable: Iterable[str], run_dir: Path) -> None:
-    """Refuse to resume ``run_dir`` with options (other than ``resumable`` ones) that differ from its own."""
-    allowed = set(resumable)
-    diff = [k for k in saved if k not in allowed and saved[k] != new.get(k)]
-    if diff:
-        detail = "; ".join(f"{k}: run has {saved[k]!r}, now {new.get(k)!r}" for k in diff[:6])
-        raise Fly360Error(
-            f"cannot resume {run_dir} with different options ({detail}): resume with the run's own options "
-            f"(just --resume --out {run_dir}) or start a new run with another --out"
-        )

@@ -85,7 +85,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from fly360.train.runlog import plot_comparison, plot_run
+    from fly360.runs.log import plot_comparison, plot_run
 
     if args.compare is not None:
         print(plot_comparison(args.runs, args.compare))

@@ -19,6 +19,12 @@ from fly360.sim.obstacles import THROW_ELEVATION_BAND
 from fly360.train.losses import LEADING_WINDOW_FORMS, LossWeights
 
 YAW_STRATEGIES = ("fixed-random", "free")
+# Options that lost their experiment (docs/experiments.md) and were removed, with the value that meant "off":
+# a saved run that had them off still loads.
+ANY = object()  # a retired option whose value never mattered once its switch was off
+RETIRED: dict[str, Any] = {"init_seed": None, "lr_warmup": 0, "depth_noise_bank": False, "launch_miss": [0.0, 0.0],
+                           "launch_straight_share": 0.0}  # fmt: skip
+RETIRED_LOSS: dict[str, Any] = {"path": 0.0, "path_horizon": ANY, "pull": 0.0, "hover_tracking": 1.0}
 DEVICES = ("cpu", "cuda")
 PRESETS = ("paper", "quick", "tiny")
 Range = tuple[float, float]
@@ -32,55 +38,32 @@ class TrainConfig:
     method: str = "fly360"
     policy_overrides: dict[str, Any] = field(default_factory=dict)  # fly360.policies.build keyword arguments
     rig: str | None = None  # if given, must equal the rig the method declares (a guard for scripted sweeps)
-    # a policy checkpoint directory (e.g. weights/fly360) whose weights start the run instead of a fresh
-    # initialisation: fine-tuning; it must hold the network this run builds (same method and options)
-    init_from: str | None = None
+    init_from: str | None = None  # policy checkpoint to fine-tune from (same network), instead of a fresh init
     yaw: str = "fixed-random"  # "fixed-random": psi ~ U[-pi, pi) held; "free": heading turns toward the goal
-    seed: int = 0
-    # the network's initial weights from this seed instead of ``seed`` (which then draws only the episodes, dt and
-    # noise; unset in every preset). Swapped between the quick preset's seeds 0 and 1, the scores followed the
-    # episodes, not the weights (docs/training-log.md, thirty-second session)
-    init_seed: int | None = None
-    preset: str = "custom"
+    seed: int = 0  # initial weights, episodes, dt and depth noise
+    preset: str = "custom"  # the preset it came from (bookkeeping)
     # --- optimisation (paper) ---
     iterations: int = 7500  # gradient steps (the paper: 5-10k)
     batch_size: int = 64  # episodes per iteration and rank
-    rollout_steps: int = 600
-    lr: float = 1e-3
+    rollout_steps: int = 600  # control steps per episode (15 Hz)
+    lr: float = 1e-3  # AdamW learning rate at the start of the cosine schedule
     lr_final_ratio: float = 0.01  # cosine schedule ends at lr * ratio
-    # >0: the lr rises linearly over this many first iterations (from lr / lr_warmup), then the cosine runs over
-    # the rest (not in the paper; 0 in every preset: 50 on two quick seeds changed nothing measurable,
-    # docs/training-log.md, thirty-first session)
-    lr_warmup: int = 0
     weight_decay: float = 0.01  # AdamW default
-    # max global gradient norm (0: off; not in the paper): every quick step is clipped, so Adam sees each step's unit
-    # direction; off, seed 1 scored 37/160 hover trials, below all its runs (docs/training-log.md, thirty-sixth session)
-    grad_clip: float = 1.0
-    # >0: also keep an exponential moving average of the weights (Polyak averaging, updated after every step with
-    # this decay; not in the paper), which the checkpoint holds beside the last weights and `fly360 ship` ships
-    # (0.99 on the quick preset scored no better than the last weights: docs/training-log.md, fifteenth session)
-    ema_decay: float = 0.0
-    loss: LossWeights = field(default_factory=LossWeights)
+    grad_clip: float = 1.0  # max global gradient norm (0: off; not in the paper)
+    ema_decay: float = 0.0  # >0: also keep (and ship) an exponential moving average of the weights with this decay
+    loss: LossWeights = field(default_factory=LossWeights)  # coefficients of the paper's objective
     # --- memory ---
     tbptt_window: int = 0  # >0: back-propagate in windows of this many steps (state detached between them)
     grad_checkpoint: bool = False  # recompute each step's network activations in the backward pass
     # --- simulation and rendering ---
-    device: str = "cpu"
+    device: str = "cpu"  # "cpu" or "cuda"
     threads: int = 0  # torch and numba threads (0: their defaults); 1 per process on a small shared CPU
     render_backend: str = "cpu"  # fly360.render backend ("torch" on a GPU)
-    max_range: float = 30.0
+    max_range: float = 30.0  # m, what a ray that hits nothing reads
     depth_noise: float = 0.02  # N(0, .) on the encoded depth
-    # draw that noise once per block the network max-pools (it then sees N(0, depth_noise) per input pixel);
-    # False: per rendered pixel, which a pool of 4 turns into +0.035 and 0.55 of the spread
-    depth_noise_pooled: bool = False
-    # that noise from a bank of normals drawn once per rollout (3.5% of a quick iteration saved); off in every
-    # preset: three seeds trained with it scored 141, 101 and 115 hover trials, each below the preset's own run of
-    # the same seed (171, 116, 138; docs/training-log.md, thirty-fourth and thirty-fifth sessions)
-    depth_noise_bank: bool = False
-    randomize_dynamics: bool = True  # dt jitter, drag, wind, thrust rate/error, OU disturbance (design 4)
-    # the gradient through the drone's position and velocity is scaled by grad_decay ** dt per step (design 4;
-    # the paper's simulator): the horizon over which a loss credits earlier commands (0.4: halved after 0.76 s)
-    grad_decay: float = 0.4
+    depth_noise_pooled: bool = False  # one noise draw per block the network max-pools (False: per rendered pixel)
+    randomize_dynamics: bool = True  # dt jitter, drag, wind, thrust rate/error, OU disturbance
+    grad_decay: float = 0.4  # per-second factor on the gradient through p and v (0.4: halved after 0.76 s)
     # --- episodes ---
     world_density: Range = (0.5, 1.0)  # generate("train", seed, density)
     episode_mix: tuple[float, float, float] = (0.5, 0.25, 0.25)  # hover, goal flight, moving goal
@@ -93,35 +76,21 @@ class TrainConfig:
     launch_radius: Range = (0.2, 0.5)  # m
     launch_distance: Range = (3.0, 6.0)  # start distance from the drone (m)
     launch_pause: Range = (0.0, 1.5)  # s between a sphere's pass and its next throw
-    # degrees above the horizon the throws come from (uniform on the sphere within the band); validation keeps
-    # the default band whatever a run sets, so validation figures stay comparable between runs
-    launch_elevation: Range = THROW_ELEVATION_BAND
-    # aim this far off the drone (m, perpendicular to the throw): a throw aimed dead at a hovering drone gives
-    # no sideways gradient (the pass is symmetric about the line), a near miss says which way is out; homing
-    # spheres keep the offset while they re-aim. Off in every preset: 0-0.5 m with the quick preset's homing
-    # scored worse on the benchmark (docs/training-log.md, ninth session)
-    launch_miss: Range = (0.0, 0.0)
-    # a sphere farther than this from the drone (m) re-aims at it every step, then flies straight (0: straight
-    # throws): a drone that keeps moving about is missed by straight throws without seeing them, not by these
-    launch_homing: Range = (0.0, 0.0)
-    # with launch_homing on, the share of the thrown spheres (drawn per episode and sphere) that fly straight
-    # all the way instead: the benchmark throws straight at where the drone would be, which a drone at rest
-    # meets and a drifting one mostly does not
-    launch_straight_share: float = 0.0
+    launch_elevation: Range = THROW_ELEVATION_BAND  # degrees above the horizon (validation keeps the default)
+    launch_homing: Range = (0.0, 0.0)  # m: a sphere farther than this re-aims at the drone every step (0: straight)
     # --- validation (fixed seeds, no gradient) ---
     val_every: int = 100  # iterations (0: never)
     val_batch: int = 32  # hover with thrown spheres, and goal flights (with the same spheres)
     val_goal_share: float = 0.5  # share of goal flights in the validation batch
-    val_steps: int = 450
+    val_steps: int = 450  # control steps per validation episode
     val_launch_count: int = 3  # the benchmark's easiest hover setting: 3 spheres of 0.3 m at 2.5 m/s
-    val_launch_speed: float = 2.5
-    val_launch_radius: float = 0.3
-    # m, the benchmark's throw distance; None: drawn from launch_distance (how runs before it validated)
-    val_launch_distance: float | None = 8.0
+    val_launch_speed: float = 2.5  # m/s
+    val_launch_radius: float = 0.3  # m
+    val_launch_distance: float = 8.0  # m, the benchmark's throw distance
     drone_radius: float = 0.15  # collision radius for the success rate
     # --- bookkeeping ---
-    checkpoint_minutes: float = 5.0
-    tensorboard: bool = False
+    checkpoint_minutes: float = 5.0  # wall-clock minutes between checkpoints
+    tensorboard: bool = False  # also write TensorBoard scalars
 
     def __post_init__(self) -> None:
         _validate(self)
@@ -145,10 +114,13 @@ class TrainConfig:
     def from_dict(data: dict[str, Any]) -> TrainConfig:
         data = dict(data)
         names = set(field_names())
+        _drop_retired(data, RETIRED, "training option")
+        if isinstance(data.get("loss"), dict):
+            data["loss"] = dict(data["loss"])
+            _drop_retired(data["loss"], RETIRED_LOSS, "loss weight")
         unknown = sorted(set(data) - names)
         if unknown:
             raise Fly360Error(f"training config has unknown field(s) {', '.join(unknown)}")
-        data.setdefault("val_launch_distance", None)  # a run saved before the field validated this way
         if isinstance(data.get("loss"), dict):
             data["loss"] = LossWeights(**data["loss"])
         for f in fields(TrainConfig):  # JSON turns tuples into lists
@@ -160,6 +132,18 @@ class TrainConfig:
     def yaw_mode(self) -> str:
         """The simulator's yaw mode for this strategy."""
         return "fixed" if self.yaw == "fixed-random" else "track"
+
+
+def _drop_retired(data: dict[str, Any], retired: dict[str, Any], what: str) -> None:
+    """Remove the retired options of a saved config that were off; refuse one that was on."""
+    for name, off in retired.items():
+        if name in data:
+            value = data.pop(name)
+            if isinstance(value, tuple):  # a config built in memory rather than read from JSON
+                value = list(value)
+            if off is not ANY and value != off:
+                raise Fly360Error(f"training config uses {what} {name} = {value!r}, which fly360 no longer has "
+                                  "(docs/experiments.md says why)")  # fmt: skip
 
 
 def _with_loss_weights(current: LossWeights, change: LossWeights | dict[str, Any]) -> LossWeights:
@@ -187,29 +171,20 @@ def _validate(c: TrainConfig) -> None:
         raise Fly360Error(f"training option init_from must be a checkpoint directory, got {c.init_from!r}")
     for name in ("iterations", "batch_size", "rollout_steps", "val_batch", "val_steps"):
         require_number(getattr(c, name), f"training option {name}", positive=True, integer=True)
-    for name in ("tbptt_window", "val_every", "threads", "val_launch_count", "seed", "lr_warmup"):
+    for name in ("tbptt_window", "val_every", "threads", "val_launch_count", "seed"):
         require_number(getattr(c, name), f"training option {name}", integer=True)
-    if c.init_seed is not None:  # null: the run seed
-        require_number(c.init_seed, "training option init_seed", integer=True)
-    for name in ("lr", "max_range", "val_launch_speed", "val_launch_radius", "drone_radius", "checkpoint_minutes"):
+    for name in ("lr", "max_range", "val_launch_speed", "val_launch_radius", "val_launch_distance", "drone_radius",
+                 "checkpoint_minutes"):  # fmt: skip
         require_number(getattr(c, name), f"training option {name}", positive=True)
     if not (isinstance(c.ema_decay, int | float) and 0.0 <= c.ema_decay < 1.0):
         raise Fly360Error(f"training option ema_decay must be in [0, 1) (0: off), got {c.ema_decay!r}")
     if not (isinstance(c.grad_decay, int | float) and 0.0 < c.grad_decay <= 1.0):
         raise Fly360Error(f"training option grad_decay must be in (0, 1] (1: no decay), got {c.grad_decay!r}")
-    if c.val_launch_distance is not None:  # null: drawn from launch_distance
-        require_number(c.val_launch_distance, "training option val_launch_distance", positive=True)
-    for name in ("val_goal_share", "launch_straight_share"):
-        share = getattr(c, name)
-        require_number(share, f"training option {name}")
-        if not 0.0 <= share <= 1.0:
-            raise Fly360Error(f"training option {name} must be in [0, 1], got {share!r}")
+    require_number(c.val_goal_share, "training option val_goal_share")
+    if not 0.0 <= c.val_goal_share <= 1.0:
+        raise Fly360Error(f"training option val_goal_share must be in [0, 1], got {c.val_goal_share!r}")
     for name in ("lr_final_ratio", "weight_decay", "grad_clip", "depth_noise"):
         require_number(getattr(c, name), f"training option {name}")
-    if c.lr_warmup >= c.iterations:
-        raise Fly360Error(
-            f"training option lr_warmup ({c.lr_warmup}) must be shorter than the run ({c.iterations} iterations)"
-        )
     for f in fields(c):  # the switches: every option whose default is true or false
         if isinstance(f.default, bool) and not isinstance(getattr(c, f.name), bool):
             raise Fly360Error(f"training option {f.name} must be true or false, got {getattr(c, f.name)!r}")
@@ -284,13 +259,7 @@ def preset(name: str, method: str = "fly360", **changes: Any) -> TrainConfig:
     if name == "paper":
         base.update(device="cuda", render_backend="torch", grad_checkpoint=True, val_every=100)
     elif name == "quick":
-        # throws the drone can dodge, homing on it until their last 2-3.5 m: straight throws from a few metres
-        # taught the CPU runs to wander about blind (docs/training-log.md, fifth session); from low elevations, where
-        # the drone among clutter was hit most (eleventh session); 750 iterations fit 45 min on two ranks here;
-        # the lineage script's leading tracking window: 45% of hover trials against 39% over four seeds, at a
-        # cost in the film task (twenty-fifth session); 3-5 spheres per episode instead of 2-4: 1352/2880 hover
-        # trials (47%) over seeds 1, 4, 2, 0, 5, 6, 7, 8 and 9; its first seven streams 1071/2240 against 984/2240 (44%)
-        # for the 2-4 preset's runs of them (forty-third to forty-seventh sessions; the shipped weights used 2-4)
+        # each setting's experiment is in docs/experiments.md (its table "current quick setting")
         base.update(
             policy_overrides=quick_net, iterations=750, batch_size=16, rollout_steps=128, val_every=50,
             val_batch=16, val_steps=225, checkpoint_minutes=3.0, threads=1, episode_mix=(0.7, 0.15, 0.15),

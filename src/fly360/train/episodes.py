@@ -1,12 +1,10 @@
 """A batch of training (or validation) episodes: worlds, start, goal, limits, and spheres thrown at the drone.
 
 Each episode is one of three kinds: ``HOVER`` (hold the start point), ``GOAL`` (fly to a point 6-20 m away)
-and ``MOVING`` (follow a goal moving at constant velocity). Every episode also has 1-4 spheres that are
-thrown at the drone from random directions (intercept course, optionally aimed a random distance off so that
-most throws are near misses whose gradient says which way is out, optionally homing on the drone until their
-last metres), again and again after they fly past, on
-top of the static and moving clutter of the ``train`` world: the threat of the benchmark's hover task
-(K spheres of 0.3 m at 2.5 or 5 m/s) without ever using a benchmark world.
+and ``MOVING`` (follow a goal moving at constant velocity). Every episode also has spheres that are thrown at
+the drone from random directions (intercept course, optionally homing on the drone until their last metres),
+again and again after they fly past, on top of the static and moving clutter of the ``train`` world: the
+threat of the benchmark's hover task (K spheres of 0.3 m at 2.5 or 5 m/s) without ever using a benchmark world.
 
 Everything random comes from one ``numpy`` generator seeded by the caller, so a batch is a pure function
 of its seed (the trainer derives it from ``(run seed, rank, iteration)``, which makes resuming exact).
@@ -15,7 +13,7 @@ of its seed (the trainer derives it from ``(run seed, rank, iteration)``, which 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -24,8 +22,8 @@ from torch import Tensor
 
 from fly360.scene.generators import generate
 from fly360.scene.primitives import SceneBatch
-from fly360.sim import DroneState
-from fly360.sim.obstacles import THROW_ELEVATION_BAND, add_spheres, launch_toward, random_directions, set_spheres
+from fly360.sim.launcher import Launcher
+from fly360.sim.obstacles import THROW_ELEVATION_BAND, add_spheres, random_directions
 from fly360.train.config import TrainConfig
 
 HOVER, GOAL, MOVING = 0, 1, 2
@@ -38,96 +36,7 @@ class FixedThrows(NamedTuple):
     count: int  # spheres per episode
     speed: float  # m/s
     radius: float  # m
-    distance: float | None  # start distance from the drone (m); None: drawn from ``cfg.launch_distance``
-
-
-@dataclass(frozen=True)
-class TrainingLauncher:
-    """Spheres thrown at the drones in training: ``K`` slots per environment, ``active`` where the episode uses
-    them. The benchmark's thrower is :class:`fly360.tasks.launcher.Launcher` (fixed speed and distance, straight
-    throws at an aim point, no homing); this one draws every throw's settings per episode."""
-
-    slots: Tensor  # (B, K) sphere slots in the SceneBatch
-    active: Tensor  # (B, K) bool
-    speed: Tensor  # (B, K) m/s
-    distance: Tensor  # (B, K) start distance from the drone
-    pause: Tensor  # (B, K) s between the end of a flight and the next throw
-    next_launch: Tensor  # (B, K) time of the next throw (s since reset)
-    directions: Tensor  # (S, B, K, 3) pre-drawn throw directions, used in turn
-    miss: Tensor  # (S, B, K, 3) pre-drawn aim offsets (perpendicular to the throw), used in turn
-    throws: Tensor  # (B, K) number of throws so far
-    homing: Tensor  # (B, K) m: a sphere farther than this re-aims at the drone every step (0: thrown straight)
-
-    def update(self, scenes: SceneBatch, state: DroneState) -> tuple[SceneBatch, TrainingLauncher]:
-        """Steer homing spheres, then throw every sphere whose time has come at the drone's current position and
-        velocity."""
-        if bool((self.homing > 0).any()):
-            scenes = self.steer(scenes, state)
-        due = self.active & (state.t[:, None] >= self.next_launch)
-        if not bool(due.any()):
-            return scenes, self
-        with torch.no_grad():
-            dirs, miss = self.drawn(self.directions, self.throws), self.drawn(self.miss, self.throws)
-            start, vel = launch_toward(state.p.detach(), dirs, self.speed, self.distance, state.v.detach(), miss)
-            scenes = set_spheres(scenes, self.slots, center=start, velocity=vel, where=due)
-            flight = 2.0 * self.distance / self.speed  # past the drone and as far again
-            nxt = torch.where(due, state.t[:, None] + flight + self.pause, self.next_launch)
-        return scenes, replace(self, next_launch=nxt, throws=self.throws + due.long())
-
-    @staticmethod
-    def drawn(table: Tensor, throw: Tensor) -> Tensor:
-        """``(B, K, 3)``: each slot's entry of a pre-drawn ``(S, B, K, 3)`` table for its throw number ``(B, K)``
-        (the last entry for throws past the table's end)."""
-        index = throw.clamp(0, table.shape[0] - 1)
-        return table.gather(0, index[None, ..., None].expand(1, *index.shape, 3))[0]
-
-    def current_miss(self) -> Tensor:
-        """``(B, K, 3)``: the aim offset of each sphere's latest throw."""
-        return self.drawn(self.miss, self.throws - 1)
-
-    def thrown(self, scenes: SceneBatch) -> tuple[Tensor, Tensor, Tensor]:
-        """Centres ``(B, K, 3)``, velocities ``(B, K, 3)`` and radii ``(B, K)`` of this launcher's spheres."""
-        idx = self.slots[..., None].expand(*self.slots.shape, 3)
-        return (
-            scenes.sphere_center.gather(1, idx),
-            scenes.sphere_velocity.gather(1, idx),
-            scenes.sphere_radius.gather(1, self.slots),
-        )
-
-    def still_homing(self, offset: Tensor, velocity: Tensor) -> Tensor:
-        """``(..., B, K)`` bool: the spheres that re-aim at the drone, given ``offset`` (drone minus sphere centre)
-        and their velocities ``(..., B, K, 3)``: thrown, approaching and farther than their ``homing`` distance."""
-        approaching = (offset * velocity).sum(-1) > 0
-        far = torch.linalg.norm(offset, dim=-1) > self.homing
-        return self.active & (self.throws > 0) & (self.homing > 0) & approaching & far
-
-    @torch.no_grad()
-    def steer(self, scenes: SceneBatch, state: DroneState) -> SceneBatch:
-        """Re-aim every approaching sphere farther than ``homing`` from the drone on an intercept course.
-
-        A sphere thrown straight misses a drone that merely keeps turning (it is aimed where the drone would be
-        if it flew straight on), so training on such throws alone rewards moving about blind. A homing sphere
-        flies straight only over its last ``homing`` metres: to be missed, the drone must get out of its way there.
-        A throw aimed off the drone (``launch_miss``) keeps re-aiming that far beside it, on its own side, so its
-        straight end is a near miss of a drone that holds still, whose gradient says which way is out.
-        """
-        centre, velocity, _ = self.thrown(scenes)
-        offset = state.p.detach()[:, None] - centre
-        steer = self.still_homing(offset, velocity)
-        if not bool(steer.any()):
-            return scenes
-        time_to_go = torch.linalg.norm(offset, dim=-1) / self.speed
-        aim = offset + state.v.detach()[:, None] * time_to_go[..., None]
-        heading = aim / torch.linalg.norm(aim, dim=-1, keepdim=True).clamp_min(1e-9)
-        if bool(self.miss.any()):  # keep the throw's aim offset, turned square to the new course
-            miss = self.current_miss()
-            side = miss - (miss * heading).sum(-1, keepdim=True) * heading
-            # the new course passes the aim point at |side| * cos(turn): lengthen the side to keep |miss|
-            m, reach = torch.linalg.norm(miss, dim=-1), torch.linalg.norm(aim, dim=-1)
-            length = m * reach / torch.sqrt((reach**2 - m**2).clamp_min(1e-9))
-            aim = aim + side * (length / torch.linalg.norm(side, dim=-1).clamp_min(1e-9))[..., None]
-            heading = aim / torch.linalg.norm(aim, dim=-1, keepdim=True).clamp_min(1e-9)
-        return set_spheres(scenes, self.slots, velocity=heading * self.speed[..., None], where=steer)
+    distance: float  # start distance from the drone (m)
 
 
 @dataclass(frozen=True)
@@ -142,7 +51,7 @@ class Episodes:
     max_speed: Tensor  # (B,)
     margin: Tensor  # (B,) safety margin r
     kind: Tensor  # (B,) HOVER / GOAL / MOVING
-    launcher: TrainingLauncher
+    launcher: Launcher
     seeds: list[int]
 
     @property
@@ -207,7 +116,7 @@ def sample_episodes(
         speed = np.full((b, k_max), launch.speed)
         radius = np.full((b, k_max), launch.radius)
     distance = _uniform(rng, cfg.launch_distance, (b, k_max))  # drawn in any case: the stream stays the same
-    if launch is not None and launch.distance is not None:
+    if launch is not None:
         distance = np.full((b, k_max), launch.distance)
     pause = _uniform(rng, cfg.launch_pause, (b, k_max))
     first = rng.uniform(0.0, 1.0, size=(b, k_max)) * (distance / speed)  # staggered first throws
@@ -222,33 +131,24 @@ def sample_episodes(
     directions = random_directions(
         (n_dirs, b, k_max), min_elevation_deg=band[0], max_elevation_deg=band[1], generator=gen
     )
-    miss_range = cfg.launch_miss if launch is None else (0.0, 0.0)  # validation aims like the benchmark
-    miss = torch.zeros(n_dirs, b, k_max, 3)
-    if miss_range[1] > 0:  # drawn after the directions: runs without misses keep their random stream
-        lo, hi = miss_range
-        size = lo + (hi - lo) * torch.rand((n_dirs, b, k_max), generator=gen)
-        side = torch.randn((n_dirs, b, k_max, 3), generator=gen)
-        side = side - (side * directions).sum(-1, keepdim=True) * directions  # perpendicular to the throw
-        miss = side / torch.linalg.norm(side, dim=-1, keepdim=True).clamp_min(1e-9) * size[..., None]
-    homing_range = cfg.launch_homing if launch is None else (0.0, 0.0)
+    homing_range = cfg.launch_homing if launch is None else (0.0, 0.0)  # validation throws like the benchmark
     homing = torch.zeros(b, k_max)
     if homing_range[1] > 0:  # drawn last: runs without homing keep their random stream
         lo, hi = homing_range
         homing = lo + (hi - lo) * torch.rand((b, k_max), generator=gen)
-        if cfg.launch_straight_share > 0:  # drawn after the homing distances: runs without it keep their stream
-            straight = torch.rand((b, k_max), generator=gen) < cfg.launch_straight_share
-            homing = torch.where(straight, 0.0, homing)
-    launcher = TrainingLauncher(
+    zeros = torch.zeros(b, k_max, dtype=f32)
+    launcher = Launcher(
         slots=slots,
         active=torch.as_tensor(np.arange(k_max)[None, :] < count[:, None]),
         speed=torch.as_tensor(speed, dtype=f32),
         distance=torch.as_tensor(distance, dtype=f32),
-        pause=torch.as_tensor(pause, dtype=f32),
-        next_launch=torch.as_tensor(first, dtype=f32),
-        directions=directions,
-        miss=miss,
-        throws=torch.zeros(b, k_max, dtype=torch.long),
         homing=homing,
+        next_launch=torch.as_tensor(first, dtype=f32),
+        launched_at=zeros,
+        flying=torch.zeros(b, k_max, dtype=torch.bool),
+        throws=torch.zeros(b, k_max, dtype=torch.long),
+        directions=directions,
+        pause=torch.as_tensor(pause, dtype=f32),
     )
 
     def t(x: np.ndarray) -> Tensor:
@@ -263,10 +163,8 @@ def sample_episodes(
 
 def to_device(ep: Episodes, device: torch.device | str) -> Episodes:
     """The same episodes with every tensor on ``device``."""
-    lau = ep.launcher
-    launcher = TrainingLauncher(*(getattr(lau, f).to(device) for f in lau.__dataclass_fields__))
     return Episodes(
         scenes=ep.scenes.to(device), start=ep.start.to(device), yaw=ep.yaw.to(device), goal=ep.goal.to(device),
         goal_velocity=ep.goal_velocity.to(device), max_speed=ep.max_speed.to(device), margin=ep.margin.to(device),
-        kind=ep.kind.to(device), launcher=launcher, seeds=ep.seeds,
+        kind=ep.kind.to(device), launcher=ep.launcher.to(device), seeds=ep.seeds,
     )  # fmt: skip

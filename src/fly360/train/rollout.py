@@ -25,9 +25,8 @@ from fly360.control import PolicyController, Situation
 from fly360.geometry import heading_to_world
 from fly360.scene.primitives import SceneBatch
 from fly360.sim import DroneState, SimConfig, clearance, reset, sample_dt, step
-from fly360.sim.clearance import path_clearance
 from fly360.sim.views import target_velocity
-from fly360.train.episodes import HOVER, KIND_NAMES, Episodes, TrainingLauncher
+from fly360.train.episodes import KIND_NAMES, Episodes
 from fly360.train.losses import LossWeights, rollout_loss
 
 CLEARANCE_CHUNK = 4096  # environments per batched clearance call (bounds its memory)
@@ -87,24 +86,6 @@ def batched_clearance(
     return torch.cat(dist), torch.cat(approach)
 
 
-def thrown_path_clearance(
-    p: Tensor, scenes: list[SceneBatch], launcher: TrainingLauncher, horizon: float
-) -> tuple[Tensor, Tensor]:
-    """Sideways clearance ``(T, B)`` of drones ``p`` ``(T, B, 3)`` from the nearest path of a thrown sphere due
-    within ``horizon`` seconds, and that sphere's speed ``(T, B)``.
-
-    Spheres still homing (farther than their homing distance) are left out: they re-aim every step, so no
-    step aside gets out of their way yet.
-    """
-    centre, velocity, radius = (torch.stack(x) for x in zip(*(launcher.thrown(s) for s in scenes), strict=True))
-    dist, _ = path_clearance(p, centre, velocity, radius, horizon)  # (T, B, K)
-    homing = launcher.still_homing(p.detach()[:, :, None] - centre, velocity)
-    dist = torch.where(homing, torch.full_like(dist, torch.inf), dist)
-    nearest = dist.argmin(-1, keepdim=True)
-    speed = torch.linalg.norm(velocity, dim=-1).gather(-1, nearest)[..., 0]
-    return dist.gather(-1, nearest)[..., 0], speed
-
-
 def yaw_command(state: DroneState, goal: Tensor) -> Tensor:
     """Free-yaw strategy: face the goal while it is more than 1 m away, else the velocity, else hold."""
     with torch.no_grad():
@@ -145,9 +126,8 @@ def run_rollout(
         state = reset(episodes.start, sim, yaw=episodes.yaw, generator=generator)
         controller.reset(b)
         scenes, launcher = episodes.scenes, episodes.launcher
-        scenes, launcher = launcher.update(scenes, state)
+        scenes, launcher = launcher.update(scenes, state.t, state.p, state.v)
         goal = episodes.goal
-        hover = episodes.kind == HOVER
         context: dict[str, Tensor] | None = None
         done = 0
         while done < steps:
@@ -165,8 +145,7 @@ def run_rollout(
                 rec["p_prev"].append(state.p)
                 rec["p_next"].append(new.p)
                 rec["v"].append(new.v)
-                target = target_velocity(new, goal, episodes.max_speed)  # differentiated by the pull term only
-                rec["target"].append(target if weights.pull > 0 else target.detach())
+                rec["target"].append(target_velocity(new, goal, episodes.max_speed).detach())
                 rec["u"].append(u)
                 rec["v_hat"].append(v_hat)
                 rec["yaw"].append(state.yaw)
@@ -174,7 +153,7 @@ def run_rollout(
                 rec_scenes.append(scenes)
                 logs["err"].append(torch.linalg.norm(new.p - goal, dim=-1).detach())
                 state = new
-                scenes, launcher = launcher.update(scenes, state)
+                scenes, launcher = launcher.update(scenes, state.t, state.p, state.v)
             seq = {k: torch.stack(v) for k, v in rec.items()}
             yaw = seq["yaw"].reshape(-1)  # heading frame -> world, all steps at once
             v_hat_world = heading_to_world(seq["v_hat"].reshape(-1, 3), yaw).reshape(n, b, 3)
@@ -186,14 +165,11 @@ def run_rollout(
                 "approach_speed": approach, "acceleration": acc, "velocity_estimate": v_hat_world,
                 "dt": seq["dt"],
             }  # fmt: skip
-            if weights.path > 0:
-                path, path_speed = thrown_path_clearance(seq["p_next"], rec_scenes, launcher, weights.path_horizon)
-                cols.update(path_clearance=path - margin, path_speed=path_speed)
             c = 0
             if context is not None:
                 c = context["dt"].shape[0]
                 cols = {k: torch.cat([context[k], x]) for k, x in cols.items()}
-            terms = rollout_loss(**cols, weights=weights, context=c, hover=hover)
+            terms = rollout_loss(**cols, weights=weights, context=c)
             share = n / steps
             if grad:
                 backward(terms["total"] * share)

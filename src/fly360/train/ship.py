@@ -9,24 +9,17 @@ from __future__ import annotations
 
 import json
 import shutil
-import subprocess
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 from fly360.errors import Fly360Error
-from fly360.train.checkpoint import CHECKPOINT_DIR, POLICY, POLICY_EMA, STATE_JSON, atomic_directory, has_checkpoint
+from fly360.runs.checkpoint import atomic_directory
+from fly360.runs.provenance import git_commit, machine
+from fly360.train.checkpoint import CHECKPOINT_DIR, POLICY, POLICY_EMA, STATE_JSON, has_checkpoint
 
 PROVENANCE = "training.json"
 WEIGHTS = ("auto", "ema", "last")  # auto: the moving average where the run kept one, else the last weights
-
-
-def _commit(cwd: Path) -> str | None:
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, check=True)
-    except (OSError, subprocess.CalledProcessError):
-        return None
-    return out.stdout.strip() or None
 
 
 def provenance(run_dir: str | Path, weights: str = "last") -> dict[str, Any]:
@@ -47,8 +40,9 @@ def provenance(run_dir: str | Path, weights: str = "last") -> dict[str, Any]:
         "world_size": int(state.get("world_size", 1)),
         "weights": weights,  # "ema": the moving average of the weights; the validation figures are the last weights'
         "validation": state.get("last_val", {}),
-        "shipped_from_commit": _commit(run.resolve().parent),
+        "shipped_from_commit": git_commit(run.resolve().parent),
         "shipped_utc": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        "shipped_on": machine(),
         "config": config,
     }
 

@@ -26,10 +26,12 @@ from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from fly360.control import PolicyController, RenderSettings
 from fly360.errors import Fly360Error
 from fly360.policies import Policy, build
+from fly360.runs.checkpoint import check_resumable
+from fly360.runs.log import RunLog, plot_run
+from fly360.runs.threads import set_threads
 from fly360.sim import SimConfig
 from fly360.stopping import StopRequest
 from fly360.train.checkpoint import (
-    check_resumable,
     has_checkpoint,
     load_checkpoint,
     load_same_network,
@@ -38,7 +40,6 @@ from fly360.train.checkpoint import (
 from fly360.train.config import TrainConfig
 from fly360.train.episodes import GOAL, HOVER, FixedThrows, sample_episodes, to_device
 from fly360.train.rollout import RolloutResult, run_rollout
-from fly360.train.runlog import RunLog, plot_run
 
 CONFIG_NAME = "config.json"
 VALIDATION_SEED = 20_251_213  # the fixed validation batch (world seeds and episode draws)
@@ -47,12 +48,8 @@ RESUMABLE_CHANGES = ("device", "threads", "checkpoint_minutes", "tensorboard", "
 
 
 def lr_at(cfg: TrainConfig, iteration: int) -> float:
-    """Cosine schedule from ``lr`` to ``lr * lr_final_ratio`` at the last iteration; with ``lr_warmup = W`` it
-    starts at iteration ``W - 1`` after a linear rise ``lr (i + 1) / W`` over the first ``W`` iterations."""
-    if iteration < cfg.lr_warmup:
-        return cfg.lr * (iteration + 1) / cfg.lr_warmup
-    peak = max(0, cfg.lr_warmup - 1)  # the iteration the cosine starts from
-    frac = (iteration - peak) / max(1, cfg.iterations - 1 - peak)
+    """Cosine schedule from ``lr`` to ``lr * lr_final_ratio`` at the last iteration."""
+    frac = iteration / max(1, cfg.iterations - 1)
     lo = cfg.lr * cfg.lr_final_ratio
     return lo + (cfg.lr - lo) * 0.5 * (1.0 + math.cos(math.pi * min(frac, 1.0)))
 
@@ -72,21 +69,6 @@ def build_policy(cfg: TrainConfig) -> Policy:
     return policy
 
 
-def set_threads(n: int) -> None:
-    """Use ``n`` threads in torch and in the numba renderer alike.
-
-    Both run OpenMP pools that spin while idle; left at their defaults on a small shared machine they
-    fight for the cores (measured: a 2-thread iteration 5-10x slower than a 1-thread one on 2 busy cores).
-    """
-    torch.set_num_threads(n)
-    try:
-        import numba
-
-        numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
-    except ImportError:  # pragma: no cover - numba is a dependency of the CPU renderer
-        pass
-
-
 class Trainer:
     """One training run in ``run_dir`` (``config.json``, ``log.csv``, ``checkpoint/``, ``loss.png``)."""
 
@@ -101,8 +83,7 @@ class Trainer:
         self.device = torch.device(cfg.device, self.rank % max(1, torch.cuda.device_count())) \
             if cfg.device == "cuda" else torch.device("cpu")  # fmt: skip
         self._check_run_dir(resume)
-        init_seed = cfg.seed if cfg.init_seed is None else cfg.init_seed
-        torch.manual_seed(_seed(init_seed, 0, 2**20))  # network init: identical on every rank
+        torch.manual_seed(_seed(cfg.seed, 0, 2**20))  # network init: identical on every rank
         self.policy = build_policy(cfg)
         if cfg.init_from is not None and not resume:  # a resumed run loads its own checkpoint below
             fix = "pick a checkpoint of the same network or change --method / policy_overrides to match it"
@@ -120,7 +101,6 @@ class Trainer:
                 max_range=cfg.max_range,
                 depth_noise=cfg.depth_noise,
                 depth_noise_pooled=cfg.depth_noise_pooled,
-                depth_noise_bank=cfg.depth_noise_bank,
                 backend=cfg.render_backend,
             ),
         )

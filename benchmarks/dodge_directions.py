@@ -1,7 +1,7 @@
 """Does a policy dodge a sphere thrown at it from every direction alike? Hit rate per throw azimuth.
 
-    python bench/dodge_directions.py weights/fly360
-    python bench/dodge_directions.py runs/fly360/checkpoint/policy --speed 5 --reps 16
+    python benchmarks/dodge_directions.py weights/fly360
+    python benchmarks/dodge_directions.py runs/fly360/checkpoint/policy --speed 5 --reps 16
 
 A drone hovers at 1.5 m over open ground (no other obstacle), heading at a random yaw, simulator randomisation
 off. With ``--env park`` (or another benchmark env) it hovers instead at the hover points of the benchmark's

@@ -1,6 +1,6 @@
 """Deployment latency per stage on this machine, beside the paper's real-world table (P / D / C, ms).
 
-    python bench/deploy_latency.py [--repeats 200] [--threads 1]
+    python benchmarks/deploy_latency.py [--repeats 200] [--threads 1]
 
 * perception: one SITL-style frame (two 96 px fisheyes rendered in the park world + truth ERP depth 64x128) ->
   the policy's 64x128 depth through :class:`fly360.deploy.perception.Perception`: dual-fisheye stitching, the

@@ -14,7 +14,7 @@ from fly360.errors import Fly360Error
 
 LOG_NAME = "log.csv"
 PLOT_NAME = "loss.png"
-TERMS = ("total", "tracking", "avoid", "collide", "acceleration", "jerk", "velocity_prediction", "path", "pull")
+TERMS = ("total", "tracking", "avoid", "collide", "acceleration", "jerk", "velocity_prediction")
 COLUMNS = (
     "iteration", "lr", "wall_s", *TERMS, "grad_norm", "train_success", "drone_steps_per_s",
     "val_success", "val_success_hover", "val_success_goal", "val_collision_time", "val_min_clearance", "val_loss",

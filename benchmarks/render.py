@@ -1,6 +1,6 @@
 """Renderer throughput: numba CPU rasteriser vs brute-force torch, on a seeded 100-primitive scene.
 
-    python bench/render.py [--repeats 5] [--seconds 1.0]
+    python benchmarks/render.py [--repeats 5] [--seconds 1.0]
 
 Prints a table and a final JSON line (``erp_frames_per_s`` = ERP 64x128 depth at batch 256, plus every
 other figure). Every environment of a batch gets its own camera pose in the same scene. Timings are

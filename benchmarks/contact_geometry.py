@@ -1,8 +1,8 @@
 """How does a policy get hit in the benchmark? The drone's motion relative to the sphere at each contact.
 
-    python bench/contact_geometry.py weights/fly360 --seeds 0,1,2,3
-    python bench/contact_geometry.py weights/fly360 --seeds 100,110,120,130,140,150,160,170 --jobs 2
-    python bench/contact_geometry.py runs/X/checkpoint/policy --task hover --env park --objects 3 --speed 2.5
+    python benchmarks/contact_geometry.py weights/fly360 --seeds 0,1,2,3
+    python benchmarks/contact_geometry.py weights/fly360 --seeds 100,110,120,130,140,150,160,170 --jobs 2
+    python benchmarks/contact_geometry.py runs/X/checkpoint/policy --task hover --env park --objects 3 --speed 2.5
 
 Runs the benchmark setting (``fly360.bench.protocol.run``, the same trials as ``fly360 bench``) for each seed
 and looks at every contact onset (the first step of each run of in-collision steps). For the launched sphere

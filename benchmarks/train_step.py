@@ -28,7 +28,7 @@ training iteration with the preset's gradient checkpointing, and the wall-clock 
 (``iterations`` x ``rollout_steps``) would take at the measured pace (the rollout's cost is linear in its
 length). ``scripts/gpu-check.sh`` runs it that way.
 
-    python bench/train_step.py [--iterations 3] [--paper-batch 8] [--paper-steps 20] [--device cpu|cuda]
+    python benchmarks/train_step.py [--iterations 3] [--paper-batch 8] [--paper-steps 20] [--device cpu|cuda]
 """
 
 from __future__ import annotations
@@ -49,21 +49,22 @@ import fly360.control as control_mod
 import fly360.train.rollout as rollout_mod
 import fly360.train.trainer as trainer_mod
 from fly360.control import Situation
+from fly360.runs.threads import set_threads
 from fly360.scene.primitives import SceneBatch
+from fly360.sim.launcher import Launcher
 from fly360.train.config import preset
-from fly360.train.episodes import TrainingLauncher, sample_episodes, to_device
+from fly360.train.episodes import sample_episodes, to_device
 from fly360.train.rollout import run_rollout
-from fly360.train.trainer import Trainer, build_policy, set_threads
+from fly360.train.trainer import Trainer, build_policy
 
 # module- and class-level functions timed as parts of an iteration: (owner, attribute, part)
 INPUT_PARTS = ((trainer_mod, "sample_episodes", "episodes"), (control_mod, "encode_depth", "encode_depth"))
 # the parts of "sim_and_losses" timed on their own; forward calls only
 SIM_PARTS = (
     (rollout_mod, "step", "dynamics"),
-    (TrainingLauncher, "update", "thrown_spheres"),
+    (Launcher, "update", "thrown_spheres"),
     (Situation, "observation", "observation"),
     (rollout_mod, "batched_clearance", "clearance"),
-    (rollout_mod, "thrown_path_clearance", "clearance"),
     (rollout_mod, "rollout_loss", "loss"),
     (rollout_mod, "sample_dt", "dt_draw"),
     (SceneBatch, "moved", "scene_motion"),
@@ -277,7 +278,7 @@ def saved_bytes_per_drone_step(checkpoint: bool, steps: int = 6, batch: int = 2)
 def sphereconv_paths(repeats: int = 8, steps: int = 32) -> dict:
     """The ``quick`` network's forward + backward per rollout step (batch 16), SphereConv sampled by gathers
     (the GPU path) against one CSR product (the CPU path); the two take turns, so a load change hits both."""
-    from fly360.policies import sphereconv
+    from fly360 import spherical as sphereconv
 
     cfg = preset("quick", "fly360")
     torch.manual_seed(0)

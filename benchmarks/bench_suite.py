@@ -1,6 +1,6 @@
 """Time the benchmark's paper suite (16 settings x trials, 2-minute episodes) for one or more methods.
 
-    python bench/bench_suite.py --methods no-avoid,oracle --out results/paper [--trials 10] [--duration 120]
+    python benchmarks/bench_suite.py --methods no-avoid,oracle --out results/paper [--trials 10] [--duration 120]
 
 Prints each run's one-line summary, the wall time per method, writes OUT/<method>/<setting>/ run folders,
 OUT/suite.json and OUT/tables.md (all methods beside the paper), and ends with one JSON line. Numbers measured

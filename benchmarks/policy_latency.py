@@ -1,8 +1,8 @@
 """Policy size and speed: parameter count, batch-1 decision latency and batched throughput on CPU.
 
-    python bench/policy_latency.py                 # every network + the fly360 padding variant, 1 thread
-    python bench/policy_latency.py --only fly360 --repeats 500
-    python bench/policy_latency.py --fast-path --repeats 960   # fly360 inference variants, interleaved
+    python benchmarks/policy_latency.py                 # every network + the fly360 padding variant, 1 thread
+    python benchmarks/policy_latency.py --only fly360 --repeats 500
+    python benchmarks/policy_latency.py --fast-path --repeats 960   # fly360 inference variants, interleaved
 
 ``fly360[fast]`` is :func:`fly360.policies.inference.optimize_for_inference` (deployment runtime only).
 ``--fast-path`` compares ways of speeding up ``fly360`` against the fp32 network in the same run: the variants

@@ -1,6 +1,7 @@
 """Hover through the deployment loop against the simulated vehicle, in one process (real MAVLink on loopback).
 
-    python bench/deploy_sitl_hover.py --checkpoint weights/fly360 --duration 30 --out docs/img/deploy-sitl-hover.png
+    python benchmarks/deploy_sitl_hover.py --checkpoint weights/fly360 --duration 30 \
+        --out docs/img/deploy-sitl-hover.png
 
 The same as ``fly360 sitl`` in one terminal and ``fly360 fly`` in another, in one process
 (``fly360.deploy.loopback``). Writes the fly log next to the picture and ends with one JSON line (loop counts,

@@ -1,11 +1,14 @@
-"""Spherical convolution on equirectangular (ERP) images.
+"""Spherical layers on equirectangular (ERP) feature maps: :class:`SphereConv2d` and :class:`SphericalPad`.
 
-For every output pixel (an ERP pixel centre of the ``H/stride x W/stride`` output grid), the ``k x k`` taps
-are laid out on the tangent plane at that point with the input's angular pixel spacing (``tan`` of it, so
-axis-aligned taps sit exactly one pixel angle away), mapped back to the sphere by the inverse gnomonic
-projection, and sampled bilinearly from the input. Longitude wraps; a tap that falls past a pole is read
-from the pixel reflected over the pole (row mirrored, longitude shifted by pi). Each tap window is then
-an ordinary ``k x k`` patch, so the layer is ``gather -> conv(k, stride=k)`` with a standard
+Both the policies (``fly360.policies``) and the panoramic depth network (``fly360.perception.panodepth``) build
+on them, so they live outside either package.
+
+:class:`SphereConv2d`: for every output pixel (an ERP pixel centre of the ``H/stride x W/stride`` output
+grid), the ``k x k`` taps are laid out on the tangent plane at that point with the input's angular pixel
+spacing (``tan`` of it, so axis-aligned taps sit exactly one pixel angle away), mapped back to the sphere by
+the inverse gnomonic projection, and sampled bilinearly from the input. Longitude wraps; a tap that falls past
+a pole is read from the pixel reflected over the pole (row mirrored, longitude shifted by pi). Each tap window
+is then an ordinary ``k x k`` patch, so the layer is ``gather -> conv(k, stride=k)`` with a standard
 ``(out, in, k, k)`` weight: ``weight[:, :, a, b]`` multiplies the tap ``a - (k-1)/2`` rows down and
 ``b - (k-1)/2`` columns right of the centre, exactly as in ``nn.Conv2d``.
 
@@ -13,7 +16,7 @@ The sampling is a fixed sparse linear map, precomputed once as 4 gather indices 
 tap (buffers). GPUs and ONNX export use it as Gather/Mul/Add (no grid_sample, any opset >= 11); float32 on
 CPU, training included, uses the same table as one CSR matrix product followed by a single GEMM: about 3x
 faster at batch 1, and the ``quick`` training network's forward and backward step 1.14-1.16x faster at batch 16
-(``bench/train_step.py``). The tests check that both paths agree, gradients included.
+(``benchmarks/train_step.py``). The tests check that both paths agree, gradients included.
 
 Unlike the official release (whose grid was reshaped without a permute, so windows mixed strips 120 degrees
 apart), the windows here are laid out ``(row, tap_row, col, tap_col)`` so each window is local.
@@ -246,3 +249,22 @@ class SphereConv2d(nn.Module):
             f"{self.in_ch}, {self.out_ch}, kernel_size={self.kernel_size}, stride={self.stride}, "
             f"input={self.height}x{self.width}"
         )
+
+
+class SphericalPad(nn.Module):
+    """Pad an ERP feature map by ``p``: circular in longitude, reflected over the pole in latitude.
+
+    The row above row 0 is row 0 seen from the other side of the pole (longitude + pi), so a planar conv on
+    an ERP map sees the true neighbours at the seam and at the poles.
+    """
+
+    def __init__(self, p: int) -> None:
+        super().__init__()
+        self.p = p
+
+    def forward(self, x: Tensor) -> Tensor:
+        p, w = self.p, x.shape[-1]
+        top = torch.roll(x[..., :p, :].flip(-2), w // 2, -1)
+        bottom = torch.roll(x[..., -p:, :].flip(-2), w // 2, -1)
+        x = torch.cat([top, x, bottom], -2)
+        return torch.cat([x[..., -p:], x, x[..., :p]], -1)

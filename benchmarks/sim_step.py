@@ -1,6 +1,6 @@
 """Simulator throughput: env-steps/s of the batched drone model plus clearance, forward and forward+backward.
 
-    python bench/sim_step.py [--steps 60] [--repeats 3] [--device cpu] [--batches 32 256] [--threads 1 2]
+    python benchmarks/sim_step.py [--steps 60] [--repeats 3] [--device cpu] [--batches 32 256] [--threads 1 2]
 
 Each environment flies in its own generated ``train`` scene (a few distinct seeds, tiled over the batch)
 with moving obstacles advanced every step. One env-step = dynamics step + obstacle motion + clearance
