@@ -4,6 +4,12 @@ import signal
 
 import pytest
 import torch
+from hypothesis import settings
+
+# Property tests check values, never time: on a loaded 2-core machine one example can take far longer than
+# hypothesis's default 200 ms deadline.
+settings.register_profile("fly360", deadline=None)
+settings.load_profile("fly360")
 
 
 @pytest.fixture(autouse=True, scope="session")

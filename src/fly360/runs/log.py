@@ -14,10 +14,12 @@ from fly360.errors import Fly360Error
 
 LOG_NAME = "log.csv"
 PLOT_NAME = "loss.png"
-TERMS = ("total", "tracking", "avoid", "collide", "acceleration", "jerk", "velocity_prediction")
+TERMS = ("total", "tracking", "avoid", "collide", "acceleration", "jerk", "velocity_prediction", "imitation_accel",
+         "imitation_velocity")  # the paper's loss terms, and the distill trainer's
 COLUMNS = (
     "iteration", "lr", "wall_s", *TERMS, "grad_norm", "train_success", "drone_steps_per_s",
     "val_success", "val_success_hover", "val_success_goal", "val_collision_time", "val_min_clearance", "val_loss",
+    "round", "beta", "dataset_steps", "samples_per_s",
 )  # fmt: skip
 
 
@@ -119,7 +121,8 @@ def plot_run(run_dir: str | Path) -> Path:
     ax1.set_yscale("log")
     ax1.set_xlabel("iteration")
     ax1.set_ylabel("weighted loss term")
-    ax1.legend(fontsize=8)
+    if ax1.get_legend_handles_labels()[0]:
+        ax1.legend(fontsize=8)
     ax1.grid(alpha=0.3)
     for name, label in (("val_success", "validation (all)"), ("val_success_hover", "validation hover"),
                         ("train_success", "training batch")):  # fmt: skip
@@ -137,7 +140,8 @@ def plot_run(run_dir: str | Path) -> Path:
     ax2.set_ylim(-0.02, 1.02)
     ax2.set_xlabel("iteration")
     ax2.set_ylabel("success rate (no collision)")
-    ax2.legend(fontsize=8)
+    if ax2.get_legend_handles_labels()[0]:
+        ax2.legend(fontsize=8)
     ax2.grid(alpha=0.3)
     fig.suptitle(str(run_dir.name))
     fig.tight_layout()

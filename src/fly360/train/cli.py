@@ -60,13 +60,14 @@ def _init_distributed(device: str) -> bool:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    from fly360.train.distill import Distiller
     from fly360.train.trainer import Trainer
 
     cfg = config_from_args(args)
     distributed = _init_distributed(cfg.device)
     try:
         with StopRequest("finishing this iteration, then writing a checkpoint") as stop:
-            trainer = Trainer(cfg, args.out, resume=args.resume)
+            trainer = (Distiller if cfg.trainer == "distill" else Trainer)(cfg, args.out, resume=args.resume)
             trainer.run(until=args.stop_at, progress=not args.no_progress, stop=stop)
         if trainer.rank == 0:
             val = trainer.last_val
@@ -109,7 +110,8 @@ def cmd_ship(args: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train a policy through the differentiable simulator")
     p.add_argument("--method", default=None, help="policy registry name (default fly360)")
-    p.add_argument("--preset", choices=PRESETS, default=None, help="paper (GPU), quick (2 CPU cores), tiny (tests)")
+    p.add_argument("--preset", choices=PRESETS, default=None,
+                   help="paper (GPU), quick (2 CPU cores), distill (the oracle taught on 2 CPU cores), tiny (tests)")
     p.add_argument("--yaw", choices=YAW_STRATEGIES, default=None, help="yaw strategy (default fixed-random)")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--out", type=Path, required=True, help="run directory")

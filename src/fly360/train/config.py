@@ -26,7 +26,8 @@ RETIRED: dict[str, Any] = {"init_seed": None, "lr_warmup": 0, "depth_noise_bank"
                            "launch_straight_share": 0.0}  # fmt: skip
 RETIRED_LOSS: dict[str, Any] = {"path": 0.0, "path_horizon": ANY, "pull": 0.0, "hover_tracking": 1.0}
 DEVICES = ("cpu", "cuda")
-PRESETS = ("paper", "quick", "tiny")
+PRESETS = ("paper", "quick", "distill", "tiny")
+TRAINERS = ("bptt", "distill")
 Range = tuple[float, float]
 
 
@@ -88,6 +89,17 @@ class TrainConfig:
     val_launch_radius: float = 0.3  # m
     val_launch_distance: float = 8.0  # m, the benchmark's throw distance
     drone_radius: float = 0.15  # collision radius for the success rate
+    # --- teacher-student distillation (trainer "distill", fly360.train.distill) ---
+    trainer: str = "bptt"  # "bptt": the paper's loss back-propagated through the simulator; "distill": DAgger
+    distill_rounds: int = 6  # rounds of data collection, each followed by iterations / rounds imitation steps
+    distill_episodes: int = 256  # training episodes collected per round
+    distill_steps: int = 200  # control steps per collected episode
+    distill_beta: float = 1.0  # the teacher's share of the commands in round 0, falling linearly to 0 in the last
+    distill_window: int = 32  # steps per training window (truncated back-propagation through time)
+    distill_burn_in: int = 8  # leading steps of a window that only warm up the recurrent state
+    distill_max_steps: int = 2_000_000  # bound of the aggregated dataset in steps (the oldest rounds go first)
+    distill_accel_weight: float = 1.0  # Huber weight on the acceleration command k (u - v_hat)
+    distill_velocity_weight: float = 1.0  # Huber weight on the velocity estimate v_hat
     # --- bookkeeping ---
     checkpoint_minutes: float = 5.0  # wall-clock minutes between checkpoints
     tensorboard: bool = False  # also write TensorBoard scalars
@@ -221,6 +233,17 @@ def _validate(c: TrainConfig) -> None:
                 f"loss tracking_form {form!r} needs rollout_steps and val_steps of at least "
                 f"{c.loss.moving_average_steps} (its window), got {c.rollout_steps} and {c.val_steps}"
             )
+    if c.trainer not in TRAINERS:
+        raise Fly360Error(f"unknown trainer {c.trainer!r}: one of {', '.join(TRAINERS)}")
+    for name in ("distill_rounds", "distill_episodes", "distill_steps", "distill_window", "distill_max_steps"):
+        require_number(getattr(c, name), f"training option {name}", positive=True, integer=True)
+    require_number(c.distill_burn_in, "training option distill_burn_in", integer=True)
+    for name in ("distill_beta", "distill_accel_weight", "distill_velocity_weight"):
+        require_number(getattr(c, name), f"training option {name}")
+    if c.distill_beta > 1.0:
+        raise Fly360Error(f"training option distill_beta must be in [0, 1], got {c.distill_beta!r}")
+    if c.trainer == "distill" and c.distill_rounds > c.iterations:
+        raise Fly360Error(f"distill_rounds ({c.distill_rounds}) cannot exceed iterations ({c.iterations})")
     if c.render_backend not in ("cpu", "torch"):
         raise Fly360Error(f"render_backend must be 'cpu' or 'torch', got {c.render_backend!r}")
 
@@ -265,6 +288,16 @@ def preset(name: str, method: str = "fly360", **changes: Any) -> TrainConfig:
             val_batch=16, val_steps=225, checkpoint_minutes=3.0, threads=1, episode_mix=(0.7, 0.15, 0.15),
             launch_count=(3, 5), launch_speed=(2.0, 4.5), launch_distance=(5.0, 9.0), launch_homing=(2.0, 3.5),
             launch_elevation=(-10.0, 25.0), loss=LossWeights(tracking_form="lineage"),
+        )  # fmt: skip
+    elif name == "distill":
+        # the quick preset's network, input and training worlds, taught by the oracle instead of the paper's loss
+        # (docs/training.md, "Teacher-student training"); one process on both cores
+        base.update(
+            policy_overrides=quick_net, trainer="distill", iterations=1200, batch_size=128, val_every=300,
+            distill_rounds=4, distill_episodes=512,
+            val_batch=16, val_steps=225, checkpoint_minutes=3.0, threads=2, episode_mix=(0.7, 0.15, 0.15),
+            launch_count=(3, 5), launch_speed=(2.0, 4.5), launch_distance=(5.0, 9.0), launch_homing=(2.0, 3.5),
+            launch_elevation=(-10.0, 25.0),
         )  # fmt: skip
     else:
         base.update(

@@ -282,11 +282,9 @@ class Trainer:
 
 
 def _postfix(row: dict[str, Any], val: dict[str, float]) -> str:
-    parts = [f"loss {row['total']:.3f}", f"trk {row['tracking']:.3f}", f"avoid {row['avoid']:.3f}",
-             f"coll {row['collide']:.3f}", f"train-ok {row['train_success']:.2f}"]  # fmt: skip
-    for extra in ("path", "pull"):  # the terms beyond the paper's, when a run switches them on
-        if row.get(extra):
-            parts.insert(4, f"{extra} {row[extra]:.3f}")
+    shown = (("loss", "total"), ("trk", "tracking"), ("avoid", "avoid"), ("coll", "collide"),
+             ("acc", "imitation_accel"), ("vel", "imitation_velocity"), ("train-ok", "train_success"))  # fmt: skip
+    parts = [f"{name} {row[key]:.3f}" for name, key in shown if key in row]
     if val:
         parts.append(f"val-ok {val['val_success']:.2f} (hover {val['val_success_hover']:.2f})")
     return " ".join(parts)
