@@ -42,7 +42,7 @@ from fly360.sim import reset, resolve_collisions, sample_dt, step
 from fly360.sim.views import Situation
 from fly360.train.episodes import sample_episodes
 from fly360.train.rollout import yaw_command
-from fly360.train.trainer import Trainer, _seed, lr_at
+from fly360.train.trainer import Trainer, _seed
 
 DATA_DIR = "distill"
 FIELDS = ("x", "obs", "accel", "velocity")  # per step: pooled encoded input, observation, the teacher's labels
@@ -205,19 +205,11 @@ class Distiller(Trainer):
         self.ensure_round(round_)
         rng = np.random.default_rng(_seed(cfg.seed, 10, i))
         batch, burn = self.sample_windows(rng)
-        lr = lr_at(cfg, i)
-        for group in self.optimizer.param_groups:
-            group["lr"] = lr
+        lr = self.set_lr()
         self.optimizer.zero_grad(set_to_none=True)
         terms = self.imitation_loss(batch, burn, torch.Generator().manual_seed(_seed(cfg.seed, 11, i)))
         terms["total"].backward()
-        params = [p for p in self.policy.parameters() if p.grad is not None]
-        grad_norm = float(torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip if cfg.grad_clip > 0 else math.inf))
-        if math.isfinite(grad_norm):
-            self.optimizer.step()
-            if self.ema is not None:
-                self.ema.update_parameters(self.policy)
-        self.iteration += 1
+        grad_norm = self.apply_gradients()
         wall = time.perf_counter() - t0
         self.elapsed += wall
         w = batch["obs"].shape[1] - burn

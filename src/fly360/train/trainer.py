@@ -144,25 +144,13 @@ class Trainer:
         episodes = to_device(episodes, self.device)
         gen = torch.Generator(device=self.device).manual_seed(_seed(cfg.seed, self.rank, i, 1))
         self.controller.generator = gen
-        lr = lr_at(cfg, i)
-        for group in self.optimizer.param_groups:
-            group["lr"] = lr
+        lr = self.set_lr()
         self.optimizer.zero_grad(set_to_none=True)
         result = run_rollout(
             self.controller, episodes, self.sim, cfg.rollout_steps, generator=gen, weights=cfg.loss,
             tbptt_window=cfg.tbptt_window,
         )  # fmt: skip
-        params = [p for p in self.policy.parameters() if p.grad is not None]
-        if self.world_size > 1:
-            for p in params:
-                dist.all_reduce(p.grad)
-                p.grad /= self.world_size
-        grad_norm = float(torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip if cfg.grad_clip > 0 else math.inf))
-        if math.isfinite(grad_norm):
-            self.optimizer.step()
-            if self.ema is not None:
-                self.ema.update_parameters(self.policy)
-        self.iteration += 1
+        grad_norm = self.apply_gradients()
         metrics = result.metrics(cfg.drone_radius)
         self.local_loss = result.terms["total"]  # this rank's own batch (before averaging over ranks)
         stats = torch.tensor([result.terms["total"], metrics["success"]], dtype=torch.float64)
@@ -175,6 +163,30 @@ class Trainer:
                "total": float(stats[0]), "grad_norm": grad_norm, "train_success": float(stats[1]),
                "drone_steps_per_s": round(cfg.batch_size * cfg.rollout_steps * self.world_size / wall, 1)}  # fmt: skip
         return row
+
+    def set_lr(self) -> float:
+        """Set (and return) the schedule's learning rate for the current iteration."""
+        lr = lr_at(self.cfg, self.iteration)
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+        return lr
+
+    def apply_gradients(self) -> float:
+        """Average the gradients over the ranks, clip them, step the optimiser (and the weight average) unless
+        they are not finite, and count the iteration; returns the gradient norm before clipping."""
+        cfg = self.cfg
+        params = [p for p in self.policy.parameters() if p.grad is not None]
+        if self.world_size > 1:
+            for p in params:
+                dist.all_reduce(p.grad)
+                p.grad /= self.world_size
+        grad_norm = float(torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip if cfg.grad_clip > 0 else math.inf))
+        if math.isfinite(grad_norm):
+            self.optimizer.step()
+            if self.ema is not None:
+                self.ema.update_parameters(self.policy)
+        self.iteration += 1
+        return grad_norm
 
     # ----- validation -----
     def validation_episodes(self):
