@@ -281,8 +281,9 @@ def _candidates(wanted: Tensor) -> Tensor:
     climb = torch.atan2(wanted[:, 2], torch.linalg.norm(wanted[:, :2], dim=-1))
     az = heading[:, None, None] + _AZIMUTHS.to(wanted)[None, :, None]  # (B, A, 1)
     el = (climb[:, None, None] + _ELEVATIONS.to(wanted)[None, None, :]).clamp(-1.2, 1.2)  # (B, 1, E)
-    unit = torch.stack([torch.cos(el) * torch.cos(az), torch.cos(el) * torch.sin(az),
-                        torch.sin(el).expand_as(az * el)], -1).reshape(wanted.shape[0], -1, 3)  # fmt: skip
+    az, el = torch.broadcast_tensors(az, el)  # (B, A, E)
+    unit = torch.stack([torch.cos(el) * torch.cos(az), torch.cos(el) * torch.sin(az), torch.sin(el)], -1)
+    unit = unit.reshape(wanted.shape[0], -1, 3)
     full = unit * speed[:, None, None]
     return torch.cat([wanted[:, None], full, 0.5 * full, torch.zeros_like(wanted[:, None])], 1)
 

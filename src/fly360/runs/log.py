@@ -14,8 +14,17 @@ from fly360.errors import Fly360Error
 
 LOG_NAME = "log.csv"
 PLOT_NAME = "loss.png"
-TERMS = ("total", "tracking", "avoid", "collide", "acceleration", "jerk", "velocity_prediction", "imitation_accel",
-         "imitation_velocity")  # the paper's loss terms, and the distill trainer's
+TERMS = (
+    "total",
+    "tracking",
+    "avoid",
+    "collide",
+    "acceleration",
+    "jerk",
+    "velocity_prediction",
+    "imitation_accel",
+    "imitation_velocity",
+)  # the paper's loss terms, and the distill trainer's
 COLUMNS = (
     "iteration", "lr", "wall_s", *TERMS, "grad_norm", "train_success", "drone_steps_per_s",
     "val_success", "val_success_hover", "val_success_goal", "val_collision_time", "val_min_clearance", "val_loss",

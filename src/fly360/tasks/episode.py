@@ -10,6 +10,7 @@ import torch
 from torch import Tensor
 
 from fly360.errors import require_number
+from fly360.geometry import heading_to_world
 from fly360.scene.distance import nearest_obstacle
 from fly360.scene.primitives import Scene, SceneBatch
 from fly360.sim import DroneState, SimConfig, reset, resolve_collisions, sample_dt, step
@@ -72,7 +73,7 @@ class TaskBatch:
         self.goal_speed = torch.tensor([lay.goal_speed for lay in self.layouts], dtype=torch.float64)
         offsets = [lay.offset for lay in self.layouts]
         # Follow: the goal rides on the target at a fixed offset in its smoothed heading frame.
-        self.offset = None if offsets[0] is None else torch.tensor(offsets, dtype=torch.float64)  # (B, 2)
+        self.offset = None if offsets[0] is None else torch.tensor([(*o, 0.0) for o in offsets], dtype=torch.float64)
         self.heading_scale = self.layouts[0].heading_lag * self.layouts[0].goal_speed  # m of arc per heading lag
         subj = [lay.subject if lay.subject is not None else np.full(3, np.nan) for lay in self.layouts]
         self.fixed_subject = torch.tensor(np.array(subj), dtype=torch.float64)
@@ -94,11 +95,7 @@ class TaskBatch:
         target = self.target(t)
         if self.offset is None:
             return target.float()
-        h = self.target_heading(t)
-        c, s = torch.cos(h), torch.sin(h)
-        fwd, left = self.offset[:, 0], self.offset[:, 1]
-        shift = torch.stack([c * fwd - s * left, s * fwd + c * left, torch.zeros_like(h)], -1)
-        return (target + shift).float()
+        return (target + heading_to_world(self.offset, self.target_heading(t))).float()
 
     def subject(self, t: Tensor) -> Tensor:
         fixed = self.fixed_subject

@@ -6,6 +6,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import torch
+
+from fly360.geometry import heading_to_world
 
 
 @dataclass(frozen=True)
@@ -57,8 +60,8 @@ def first_heading(path: np.ndarray) -> float:
 
 def offset_vector(offset: tuple[float, float], heading: float) -> np.ndarray:
     """World-frame ``(3,)`` vector of ``(forward, left)`` metres in a frame with yaw ``heading``."""
-    c, s = math.cos(heading), math.sin(heading)
-    return np.array([c * offset[0] - s * offset[1], s * offset[0] + c * offset[1], 0.0])
+    local = torch.tensor([offset[0], offset[1], 0.0], dtype=torch.float64)
+    return heading_to_world(local, torch.tensor(heading, dtype=torch.float64)).numpy()
 
 
 def heading_to(frm: np.ndarray, to: np.ndarray) -> float:

@@ -7,12 +7,13 @@ A point moving with ``s = speed * t`` therefore moves at exactly ``speed`` along
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 from torch import Tensor
+
+from fly360.geometry import wrap_angle
 
 
 @dataclass(frozen=True)
@@ -69,7 +70,7 @@ class PathBatch:
         The heading of the piece under the point, passed through a first-order lag over arc length with
         ``length_scale`` metres (a lag of ``tau`` seconds at speed ``c`` is ``c * tau``): after a corner at arc
         ``s_k`` that turns by ``delta_k``, the heading has turned by ``delta_k * (1 - exp(-(s - s_k) / length_scale))``.
-        Turns are taken in (-pi, pi] and accumulated, so the heading is continuous. ``length_scale`` 0 gives the
+        Turns are taken in [-pi, pi) and accumulated, so the heading is continuous. ``length_scale`` 0 gives the
         pieces' own headings. Open paths only (a clamped ``s``, as :meth:`at`).
         """
         s = torch.as_tensor(s, dtype=torch.float64).expand(self.batch_size).clamp(min=0.0).minimum(self.length)
@@ -80,7 +81,7 @@ class PathBatch:
         index = torch.where(real, torch.arange(raw.shape[1]).expand_as(raw), torch.zeros_like(raw, dtype=torch.long))
         index = torch.cummax(index, dim=1).values
         raw = torch.gather(raw, 1, index)
-        turn = torch.remainder(torch.diff(raw, dim=1) + math.pi, 2 * math.pi) - math.pi  # (B, N-2)
+        turn = wrap_angle(torch.diff(raw, dim=1))  # (B, N-2), in [-pi, pi)
         corner = self.arc[:, 1:-1]  # arc length at each inner vertex
         passed = (s[:, None] - corner).clamp(min=0.0)
         if length_scale > 0:

@@ -110,8 +110,12 @@ def cmd_ship(args: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train a policy through the differentiable simulator")
     p.add_argument("--method", default=None, help="policy registry name (default fly360)")
-    p.add_argument("--preset", choices=PRESETS, default=None,
-                   help="paper (GPU), quick (2 CPU cores), distill (the oracle taught on 2 CPU cores), tiny (tests)")
+    p.add_argument(
+        "--preset",
+        choices=PRESETS,
+        default=None,
+        help="paper (GPU), quick (2 CPU cores), distill (the oracle taught on 2 CPU cores), tiny (tests)",
+    )
     p.add_argument("--yaw", choices=YAW_STRATEGIES, default=None, help="yaw strategy (default fixed-random)")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--out", type=Path, required=True, help="run directory")

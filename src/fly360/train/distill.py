@@ -54,14 +54,13 @@ class Distiller(Trainer):
 
     def __init__(self, cfg, out: str | Path, *, resume: bool = False) -> None:
         super().__init__(cfg, out, resume=resume)
-        if self.world_size > 1:
-            raise Fly360Error("the distill trainer runs in one process: start it without torchrun")
+        if self.world_size > 1 or self.device.type != "cpu":
+            raise Fly360Error("the distill trainer runs in one CPU process: start it without torchrun, --device cpu")
         if self.policy.spec.modality != "depth":
             raise Fly360Error(f"method {cfg.method!r} takes {self.policy.spec.modality} input; distill needs depth")
         self.teacher = OracleController(drone_radius=cfg.drone_radius, k=self.sim.k)
         self.pool = int(self.policy.input_pool)
-        self.data: list[dict[str, Tensor]] = []  # one dict of (episodes, steps, ...) tensors per round kept
-        self.rounds_loaded: list[int] = []
+        self.data: dict[int, dict[str, Tensor]] = {}  # round -> its (episodes, steps, ...) tensors, oldest first
         for r in range(self.round_of(self.iteration) + 1 if resume else 0):
             path = self.data_path(r)
             if path.is_file():
@@ -84,8 +83,12 @@ class Distiller(Trainer):
         return self.run_dir / DATA_DIR / f"round_{round_:02d}.safetensors"
 
     @property
+    def rounds_loaded(self) -> list[int]:
+        return list(self.data)
+
+    @property
     def dataset_steps(self) -> int:
-        return sum(int(d["obs"].shape[0] * d["obs"].shape[1]) for d in self.data)
+        return sum(int(d["obs"].shape[0] * d["obs"].shape[1]) for d in self.data.values())
 
     # ----- collection -----
     @torch.no_grad()
@@ -136,15 +139,13 @@ class Distiller(Trainer):
 
     def _add(self, round_: int, data: dict[str, Tensor]) -> None:
         """Aggregate a round's data, dropping the oldest rounds beyond ``distill_max_steps``."""
-        self.data.append(data)
-        self.rounds_loaded.append(round_)
+        self.data[round_] = data
         while len(self.data) > 1 and self.dataset_steps > self.cfg.distill_max_steps:
-            self.data.pop(0)
-            self.rounds_loaded.pop(0)
+            del self.data[next(iter(self.data))]
 
     def ensure_round(self, round_: int) -> None:
         """Collect (and write) round ``round_``'s data unless the dataset holds it."""
-        if round_ in self.rounds_loaded:
+        if round_ in self.data:
             return
         data = self.collect(round_)
         final = self.data_path(round_)
@@ -184,8 +185,9 @@ class Distiller(Trainer):
     def sample_windows(self, rng: np.random.Generator) -> tuple[dict[str, Tensor], int]:
         """``batch_size`` windows of ``distill_window`` steps from the aggregate, and the burn-in to skip."""
         cfg = self.cfg
-        sizes = np.array([d["obs"].shape[0] for d in self.data])
-        steps = self.data[0]["obs"].shape[1]
+        rounds = list(self.data.values())
+        sizes = np.array([d["obs"].shape[0] for d in rounds])
+        steps = rounds[0]["obs"].shape[1]
         w = min(cfg.distill_window, steps)
         pick = rng.choice(len(sizes), size=cfg.batch_size, p=sizes / sizes.sum())
         starts = rng.integers(0, steps - w + 1, size=cfg.batch_size)
@@ -193,7 +195,7 @@ class Distiller(Trainer):
         # windows that start at an episode's start need no warm-up, but one burn-in serves the batch
         burn = burn if bool((starts > 0).any()) else 0
         rows = [int(rng.integers(0, sizes[k])) for k in pick]
-        batch = {f: torch.stack([self.data[k][f][r, s : s + w] for k, r, s in zip(pick, rows, starts, strict=True)])
+        batch = {f: torch.stack([rounds[k][f][r, s : s + w] for k, r, s in zip(pick, rows, starts, strict=True)])
                  for f in FIELDS}  # fmt: skip
         return batch, burn
 
