@@ -30,12 +30,13 @@ from fly360 import __version__
 from fly360.errors import Fly360Error
 from fly360.perception.base import Panorama, check_rgb
 from fly360.runs import checkpoint as checkpoint_files
+from fly360.shipped import weights_dir
 from fly360.spherical import SphericalPad
 
 FORMAT = "fly360-panodepth"
 FORMAT_VERSION = 1
 WEIGHTS, CONFIG = checkpoint_files.WEIGHTS, checkpoint_files.CONFIG
-DEFAULT_WEIGHTS = Path(__file__).resolve().parents[3] / "weights" / "panodepth"  # in a source checkout
+DEFAULT_WEIGHTS = weights_dir() / "panodepth"  # the shipped network (package data)
 
 
 @dataclass(frozen=True)
