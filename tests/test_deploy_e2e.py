@@ -23,7 +23,7 @@ from fly360.deploy.log import plot_fly_log, read_fly_log
 from fly360.deploy.loopback import hover_in_sitl
 from fly360.deploy.runtime import FlyConfig
 from fly360.deploy.safety import Deadlines
-from fly360.deploy.sitl import SitlConfig
+from fly360.deploy.sitl import Sitl, SitlConfig
 from fly360.policies import build, load, save
 
 WEIGHTS = Path(__file__).resolve().parents[1] / "weights" / "fly360"
@@ -206,6 +206,45 @@ def _free_port(kind: int) -> int:
     with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_sitl_holds_position_before_the_first_setpoint_and_after_they_stop(seed):
+    """Wind, drag, thrust error and gusts on (``randomize``), no client: it holds like PX4 / ArduPilot in Hold.
+
+    Before the fix it obeyed a zero-velocity command with no position loop and drifted ~0.3 m/s (1.8 m sag).
+    """
+    sitl = Sitl(SitlConfig(seed=seed, objects=0, port=_free_port(socket.SOCK_DGRAM), frame_port=0))
+    try:
+        dt, steps = 1.0 / sitl.cfg.physics_rate, round(sitl.cfg.physics_rate)
+        yaw0 = float(sitl.state.yaw[0])
+
+        def track(seconds, stream=None):
+            out = []
+            for _ in range(round(seconds * steps)):
+                if stream is not None:
+                    sitl._setpoint(stream)  # a 30 Hz setpoint stream, stepped faster than real time
+                sitl._physics(dt)
+                out.append(sitl.state.p[0].double().numpy())
+            return np.array(out)
+
+        waiting = track(8.0)  # 8 s simulated, nothing heard from a client
+        assert np.linalg.norm(waiting - sitl.start_position, axis=1).max() < 0.15
+        assert abs(float(sitl.state.yaw[0]) - yaw0) < 1e-4 and float(torch.linalg.norm(sitl.state.v)) < 0.15
+        # then a client flies it north at 1 m/s for 1 s and goes silent: the offboard-loss failsafe holds there
+        mav = mavutil.mavlink.MAVLink(None, srcSystem=255, srcComponent=1)
+        north = mav.set_position_target_local_ned_encode(0, 1, 1, mavutil.mavlink.MAV_FRAME_LOCAL_NED, 0xDC7,
+                                                         0, 0, 0, 1.0, 0, 0, 0, 0, 0, 0, 0)  # fmt: skip
+        flown = track(1.0, north)
+        assert flown[-1][1] - waiting[-1][1] > 0.1  # it obeyed the setpoints (from rest, through k = 1 1/s)
+        sitl.sp_time = -math.inf  # the stream is older than setpoint_timeout
+        lost = sitl.state.p[0].double().numpy()
+        held = track(6.0)
+        assert np.linalg.norm(held - lost, axis=1).max() < 0.3  # braking from 1 m/s, then back
+        assert np.linalg.norm(held[-3 * steps :] - lost, axis=1).max() < 0.15
+        assert float(torch.linalg.norm(sitl.state.v)) < 0.15
+    finally:
+        sitl.close()
 
 
 @pytest.mark.slow

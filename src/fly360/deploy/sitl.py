@@ -11,6 +11,8 @@ like a PX4 or ArduPilot vehicle seen from a companion computer:
   the hand-over mode (OFFBOARD / GUIDED) and only while setpoints keep coming (older than
   ``setpoint_timeout``: it holds, as both autopilots' offboard-loss failsafes do); SET_MODE and
   COMMAND_LONG DO_SET_MODE switch modes. Its velocity controller is the simulator's ``k (u - v)``;
+* holds position and heading (:meth:`Sitl._hold`, against wind and thrust error) while no setpoint is live:
+  at its start pose until the first setpoint, then wherever it was when they stopped or the mode changed;
 * serves dual-fisheye RGB frames with the truth ERP depth on a TCP socket (``fly360.deploy.wire``);
 * can stall its camera (``stalls``, or :meth:`Sitl.stall_camera`) and logs every collision.
 
@@ -51,6 +53,8 @@ from fly360.sim.launcher import Launcher, LaunchSettings
 TYPE_MASK_VELOCITY = 8 | 16 | 32
 TYPE_MASK_YAW = 1024
 MAX_BACKLOG = 0.25  # s the simulation may lag the wall clock before it drops time
+HOLD_RATE = 3.0  # rad/s, natural frequency of the position hold (critically damped, integral 0.3 HOLD_RATE^3)
+HOLD_I_MAX = 3.0  # m/s^2, clamp of the hold's integral term per axis (anti-windup, e.g. while pushed by a hit)
 
 
 @dataclass
@@ -126,6 +130,8 @@ class Sitl:
         self.v_sp = np.zeros(3)  # world ENU velocity setpoint
         self.yaw_sp: float | None = None
         self.sp_time = -math.inf
+        self._hold_p: np.ndarray | None = self.start_position.copy()  # position held while no setpoint is live
+        self._hold_i = np.zeros(3)  # the hold's integral term (m/s^2, world ENU)
         self.stats = {"setpoints": 0, "rejected": 0, "bad_packets": 0, "frames": 0, "collisions": 0,
                       "collision_time": 0.0, "launches": 0, "mode_changes": 0, "dropped_s": 0.0}  # fmt: skip
         self.last_setpoint: dict | None = None
@@ -303,7 +309,9 @@ class Sitl:
         s = self.state
         yaw = float(s.yaw[0])
         live = self.mode == self.ap.mode and time.monotonic() - self.sp_time <= self.cfg.setpoint_timeout
-        v_sp = self.v_sp if live else np.zeros(3)
+        if live:
+            self._hold_p = None  # the next hold holds wherever the vehicle is then
+        v_sp = self.v_sp if live else self._hold(dt)
         yaw_cmd = self.yaw_sp if live and self.yaw_sp is not None else yaw  # no live setpoint: hold the heading
         c, sn = math.cos(yaw), math.sin(yaw)
         u = torch.tensor([[c * v_sp[0] + sn * v_sp[1], -sn * v_sp[0] + c * v_sp[1], v_sp[2]]], dtype=torch.float32)
@@ -324,6 +332,21 @@ class Sitl:
         self.scenes, self.launcher = self.launcher.update(scenes, s.t, s.p, s.v)
         self.stats["launches"] += int(self.launcher.throws.sum()) - launches
         self.t += dt
+
+    def _hold(self, dt: float) -> np.ndarray:
+        """World velocity setpoint of a flight controller's position hold (PX4 Hold, ArduPilot Loiter).
+
+        A zero-velocity command alone drifts with the wind and thrust error (the simulator's ``k (u - v)`` has no
+        integral): it sagged ~0.3 m/s. This is a PID on position, ``a = w^2 e - 2 w v + 0.3 w^3 int(e)``, fed to
+        that velocity controller as ``u = v + a / k`` so that it commands exactly ``a``. Time, wind and the thrown
+        spheres go on; the hold point is set when a hold begins (the start pose for the first).
+        """
+        p, v = self.state.p[0].double().numpy(), self.state.v[0].double().numpy()
+        if self._hold_p is None:
+            self._hold_p, self._hold_i = p.copy(), np.zeros(3)
+        e, w = self._hold_p - p, HOLD_RATE
+        self._hold_i = np.clip(self._hold_i + 0.3 * w**3 * e * dt, -HOLD_I_MAX, HOLD_I_MAX)
+        return v + (w * w * e - 2.0 * w * v + self._hold_i) / self.sim_cfg.k
 
     def _write(self, kind: str, **fields) -> None:
         if self._log is not None:
