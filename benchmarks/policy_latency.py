@@ -4,7 +4,11 @@
     python benchmarks/policy_latency.py --only fly360 --repeats 500
     python benchmarks/policy_latency.py --fast-path --repeats 960   # fly360 inference variants, interleaved
 
-``fly360[fast]`` is :func:`fly360.policies.inference.optimize_for_inference` (deployment runtime only).
+``fly360[fast]`` is :func:`fly360.policies.inference.optimize_for_inference` (deployment runtime only);
+``fly360[onnx]`` is the exported fp32 step graph in onnxruntime (``--threads`` threads, sequential), as
+``fly360 fly --runtime onnx`` runs it (:class:`fly360.policies.onnx_runner.OnnxPolicy`; left out with a note
+where onnx/onnxruntime are not installed). The table ends with its ratio to ``fly360[fast]``, and
+``--fast-path`` has an onnxruntime row and a ``med/fast`` column (ratio to the torch fast path's defaults).
 ``--fast-path`` compares ways of speeding up ``fly360`` against the fp32 network in the same run: the variants
 take turns, one 16-step flight each, so a load change on the shared machine hits every variant alike; each row
 reports its median/min ratio to the fp32 baseline and its action error over a park-scene flight (network
@@ -33,13 +37,22 @@ from fly360.policies import OBS_DIM, Policy, build, list_policies
 from fly360.policies.export import _Step  # the step graph that ONNX export traces
 from fly360.policies.inference import (
     bf16_packing_supported,
+    bf16_supported,
     optimize_for_inference,
     park_sequence,
     rescale_to_unit_activations,
     rollout,
 )
+from fly360.policies.onnx_runner import OnnxPolicy, onnx_available
 
-VARIANTS = {"fly360[padding=none]": ("fly360", {"padding": "none"}), "fly360[fast]": ("fly360", {"fast": True})}
+VARIANTS = {
+    "fly360[padding=none]": ("fly360", {"padding": "none"}),
+    "fly360[fast]": ("fly360", {"fast": True}),
+    "fly360[onnx]": ("fly360", {"onnx": True}),
+    # the quick preset's size, as the shipped weights/fly360 (input pooled by 4, hidden 128)
+    "fly360[quick,fast]": ("fly360", {"pool": 4, "hidden": 128, "fast": True}),
+    "fly360[quick,onnx]": ("fly360", {"pool": 4, "hidden": 128, "onnx": True}),
+}
 
 
 def _time_calls(fn, repeats: int, warmup: int) -> tuple[list[float], list[float]]:
@@ -57,10 +70,12 @@ def _time_calls(fn, repeats: int, warmup: int) -> tuple[list[float], list[float]
 
 def measure(name: str, overrides: dict, repeats: int, batches: tuple[int, ...], batch_repeats: int) -> dict:
     overrides = dict(overrides)
-    fast = overrides.pop("fast", False)
+    fast, onnx = overrides.pop("fast", False), overrides.pop("onnx", False)
     model = build(name, **overrides).eval()
     model = optimize_for_inference(model) if fast else model
+    model = OnnxPolicy.from_policy(model, threads=torch.get_num_threads()) if onnx else model
     row: dict = {"network": name, "overrides": overrides, "fast": fast, "params": model.num_parameters()}
+    row["runtime"] = "onnxruntime" if onnx else "torch"
     row["input"] = list(model.spec.depth_shape)
     with torch.inference_mode():
         for b in (1, *batches):
@@ -128,6 +143,15 @@ FAST_PATH: dict[str, Callable[[Policy], Callable]] = {
 }
 
 
+def _onnxruntime(policy: Policy) -> Callable:
+    """The exported fp32 step graph in onnxruntime, as ``fly360 fly --runtime onnx`` runs it."""
+    return OnnxPolicy.from_policy(policy, threads=torch.get_num_threads())
+
+
+if onnx_available():
+    FAST_PATH["onnxruntime, fp32 graph"] = _onnxruntime
+
+
 def fast_path(repeats: int, steps: int = 16) -> list[dict]:
     """Interleaved batch-1 timing of every :data:`FAST_PATH` variant of ``fly360`` on a park-scene flight."""
     torch.manual_seed(0)
@@ -156,11 +180,14 @@ def fast_path(repeats: int, steps: int = 16) -> list[dict]:
                         rows[label]["wall"].append(time.perf_counter() - t0)
     base = statistics.median(rows["eager fp32 (baseline)"]["wall"])
     base_min = min(rows["eager fp32 (baseline)"]["wall"])
+    fast_label = f"fast: conv {'bf16' if bf16_supported() else 'fp32'}, proj int8"  # optimize_for_inference's defaults
+    fast = statistics.median(next(r["wall"] for label, r in rows.items() if label.startswith(fast_label)))
     for row in rows.values():
         wall, cpu = row.pop("wall"), row.pop("cpu")
         row["median_ms"], row["min_ms"] = statistics.median(wall) * 1e3, min(wall) * 1e3
         row["cpu_median_ms"] = statistics.median(cpu) * 1e3
         row["median_ratio"], row["min_ratio"] = statistics.median(wall) / base, min(wall) / base_min
+        row["fast_ratio"] = statistics.median(wall) / fast
     return list(rows.values())
 
 
@@ -176,12 +203,11 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     if args.fast_path:
         rows = fast_path(args.repeats)
-        cols = ("median", "min", "cpu", "med/fp32", "min/fp32", "err max", "err mean")
+        cols = ("median", "min", "cpu", "med/fp32", "min/fp32", "med/fast", "err max", "err mean")
         print(f"{'fly360 variant':<46}" + "".join(f" {c:>8}" for c in cols))
+        keys = ("median_ms", "min_ms", "cpu_median_ms", "median_ratio", "min_ratio", "fast_ratio")
         for r in rows:
-            ms = "".join(
-                f" {r[k]:>8.2f}" for k in ("median_ms", "min_ms", "cpu_median_ms", "median_ratio", "min_ratio")
-            )
+            ms = "".join(f" {r[k]:>8.2f}" for k in keys)
             print(f"{r['label']:<46}{ms} {r['action_err_max']:>8.1e} {r['action_err_mean']:>8.1e}")
         print(
             json.dumps(
@@ -200,6 +226,9 @@ def main() -> None:
         if unknown:
             ap.error(f"unknown network(s) {sorted(unknown)}; choose from {list(jobs)}")
         jobs = {k: v for k, v in jobs.items() if k in args.only}
+    if not onnx_available() and any(k.endswith("onnx]") for k in jobs):
+        print("fly360[*onnx] left out: onnx and onnxruntime are not both installed (pip install 'fly360[onnx]')")
+        jobs = {k: v for k, v in jobs.items() if not k.endswith("onnx]")}
     rows = []
     print(
         f"{'network':<22} {'params':>10} {'input':<10} {'b1 ms':>7} {'p90':>7} {'min':>7} {'cpu ms':>7}"
@@ -214,6 +243,17 @@ def main() -> None:
         keys = ("latency_ms_median", "latency_ms_p90", "latency_ms_min", "cpu_ms_median")
         lat = " ".join(f"{row[k]:>7.2f}" for k in keys)
         print(f"{label:<22} {row['params']:>10,} {shape:<10} {lat}{tp}")
+    by_label = {r["label"]: r for r in rows}
+    for label in [k for k in by_label if k.endswith("onnx]") and k[: -len("onnx]")] + "fast]" in by_label]:
+        onnx, fast = by_label[label], by_label[label[: -len("onnx]")] + "fast]"]
+        onnx["vs_fast"] = {"latency_ratio": onnx["latency_ms_median"] / fast["latency_ms_median"]}
+        text = f"b1 median latency {onnx['latency_ms_median']:.2f} / {fast['latency_ms_median']:.2f} ms = "
+        text += f"{onnx['vs_fast']['latency_ratio']:.2f}x"
+        for b in args.batches:
+            key = f"throughput_b{b}_per_s"
+            onnx["vs_fast"][key] = onnx[key] / fast[key]
+            text += f", b{b} throughput {onnx['vs_fast'][key]:.2f}x"
+        print(f"{label} vs {fast['label']} (torch fast path): {text}")
     summary = {
         "bench": "policy_latency",
         "threads": args.threads,
