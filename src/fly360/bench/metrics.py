@@ -73,8 +73,9 @@ def success_interval(successes: int, trials: int, z: float = Z95) -> tuple[float
 
 
 def summarize(episodes: list[dict]) -> dict:
-    """SR, CT (paper definitions), SR's 95% interval (``sr_low``, ``sr_high``) and the means of the other
-    per-trial metrics."""
+    """SR, CT (paper definitions), SR's 95% interval (``sr_low``, ``sr_high``), the means of the other
+    per-trial metrics and, where the episodes count them, the thrown obstacles and the share that hit the drone
+    (``hit_share``: it still separates methods where every SR is 0)."""
     n = len(episodes)
     if n == 0:
         raise ValueError("summarize needs at least one episode")
@@ -91,4 +92,8 @@ def summarize(episodes: list[dict]) -> dict:
     for key in ("collisions", "tracking_error", "min_clearance", "mean_speed", "jerk_rms"):
         out[key] = float(np.mean([e[key] for e in episodes]))
     out["min_clearance_worst"] = float(min(e["min_clearance"] for e in episodes))
+    if all("throws" in e for e in episodes):  # thrown obstacles: how many touched the drone
+        out["throws"] = sum(e["throws"] for e in episodes)
+        out["throws_hit"] = sum(e["throws_hit"] for e in episodes)
+        out["hit_share"] = out["throws_hit"] / out["throws"] if out["throws"] else None
     return {k: round(v, 6) if isinstance(v, float) else v for k, v in out.items()}

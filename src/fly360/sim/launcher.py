@@ -178,14 +178,20 @@ class Launcher:
         Exact for linear relative motion over the step (no tunnelling of small fast spheres); ``scenes`` is
         the batch at the end of the step, before any relaunch.
         """
+        return self.swept_contacts(p_prev, p, scenes, dt, drone_radius).any(1)
+
+    def swept_contacts(self, p_prev: Tensor, p: Tensor, scenes: SceneBatch, dt: Tensor, drone_radius: float
+                       ) -> Tensor:  # fmt: skip
+        """``(B, K)``: which thrown sphere came within ``drone_radius`` of the drone during the last step
+        (:meth:`swept_hit` per slot)."""
         if self.slots.shape[1] == 0:
-            return torch.zeros(p.shape[0], dtype=torch.bool)
+            return torch.zeros(p.shape[0], 0, dtype=torch.bool)
         c1, w, r = (x.to(p.dtype) for x in self.thrown(scenes))
         rel0 = p_prev[:, None] - (c1 - w * dt[:, None, None])  # drone minus sphere at the step's start
         drel = (p - p_prev)[:, None] - w * dt[:, None, None]
         s = (-(rel0 * drel).sum(-1) / (drel * drel).sum(-1).clamp_min(1e-12)).clamp(0.0, 1.0)
         closest = torch.linalg.norm(rel0 + s[..., None] * drel, dim=-1)
-        return ((closest < r + drone_radius - 1e-4) & self.flying).any(1)
+        return (closest < r + drone_radius - 1e-4) & self.flying
 
     def to(self, device: torch.device | str) -> Launcher:
         """The same launcher with every tensor on ``device``."""

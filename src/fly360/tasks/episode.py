@@ -122,6 +122,9 @@ class TaskBatch:
         yaw = self.yaw_command(start, torch.zeros(self.trials))
         self.state = reset(start, self.cfg, yaw=yaw, generator=self.generator)
         self.step_count = 0
+        k = self.launcher.slots.shape[1]
+        self.throws_hit = torch.zeros(self.trials, dtype=torch.int64)  # throws that touched the drone
+        self._counted = torch.zeros(self.trials, k, dtype=torch.int64)  # per slot: the throw last counted
         return self.situation()
 
     def situation(self) -> Situation:
@@ -136,9 +139,12 @@ class TaskBatch:
         state = step(state, u.detach().float(), v_hat.detach().float(), self.yaw_command(state.p, state.t), dt, cfg,
                      generator=self.generator)  # fmt: skip
         scenes = self.scenes.moved(dt)
-        swept = self.launcher.swept_hit(p_prev, state.p, scenes, dt, self.drone_radius)
+        contacts = self.launcher.swept_contacts(p_prev, state.p, scenes, dt, self.drone_radius)  # (B, K)
+        new = contacts & (self.launcher.throws != self._counted)  # a throw counts once, at its first contact
+        self.throws_hit = self.throws_hit + new.sum(1)
+        self._counted = torch.where(new, self.launcher.throws, self._counted)
         state = resolve_collisions(state, scenes, self.drone_radius, iterations=1)
-        hit = state.in_collision | swept
+        hit = state.in_collision | contacts.any(1)
         state = replace(state, collision_time=ct_prev + dt * hit, in_collision=hit)
         aim, aim_v = self.aim(state)
         scenes, self.launcher = self.launcher.update(scenes, state.t, aim, aim_v)
