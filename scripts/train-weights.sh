@@ -34,6 +34,6 @@ while read -r name method yaw; do
     train --method "$method" --preset quick --yaw "$yaw" --seed 0 --out "$run" >>"runs/$name.log" 2>&1
   fi
   mkdir -p weights
-  fly360 ship "$run" --out "weights/$name"
+  fly360 ship "$run" --out "weights/$name" --force
   echo "$(date -u +%FT%TZ) $name done -> weights/$name"
 done <<<"$RUNS"

@@ -173,8 +173,9 @@ def test_cli_follow_offset_is_recorded_and_a_trial_plots_from_above(tmp_path, ca
     capsys.readouterr()
     assert main(["bench", "--method", "oracle", "--task", "hover", "--offset", "5", "--out", str(tmp_path / "h")]) == 2
     assert "follow task only" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        main(["bench", "--method", "oracle", "--task", "follow", "--offset", "5,x", "--out", str(tmp_path / "h")])
+    assert (
+        main(["bench", "--method", "oracle", "--task", "follow", "--offset", "5,x", "--out", str(tmp_path / "h")]) == 2
+    )
 
 
 def test_cli_suite_runs_only_the_tasks_asked_for(tmp_path, capsys):
@@ -188,7 +189,7 @@ def test_cli_suite_runs_only_the_tasks_asked_for(tmp_path, capsys):
         "follow-factory-k2-s1.5",
         "follow-factory-k2-s3",
     ]
-    assert main([*argv[:5], "--tasks", "orbit", *argv[7:]]) == 2
+    assert main([*argv[:5], "--tasks", "orbit", *argv[7:-1], str(tmp_path / "other")]) == 2
     assert "no orbit settings" in capsys.readouterr().err
 
 
@@ -236,14 +237,14 @@ def test_paper_table_layout_puts_our_cell_beside_the_papers():
 
 def test_cli_bad_input_gives_clear_errors(tmp_path, capsys):
     common = ["--trials", "1", "--duration", "0.5", "--out", str(tmp_path / "o")]
-    assert main(["bench", "--method", "fly360", "--task", "hover", *common]) == 2
-    assert "needs --checkpoint" in capsys.readouterr().err
+    assert main(["bench", "--method", "fly360-nope", "--task", "hover", *common]) == 2
+    assert "unknown method 'fly360-nope'" in capsys.readouterr().err
     assert main(["bench", "--method", "fly360", "--checkpoint", str(tmp_path / "none"), *common]) == 2
-    assert "not found" in capsys.readouterr().err
+    assert "no such folder" in capsys.readouterr().err
     assert main(["bench", "--method", "oracle", "--task", "orbit", *common]) == 2
-    assert "unknown task 'orbit'" in capsys.readouterr().err
+    assert "invalid choice: 'orbit'" in capsys.readouterr().err
     assert main(["bench", "--method", "oracle", "--env", "mars", *common]) == 2
-    assert "unknown env 'mars'" in capsys.readouterr().err
+    assert "invalid choice: 'mars'" in capsys.readouterr().err
     box = Scene(name="solid", ceiling=Plane(2.0), boxes=[Box((0.0, 0.0, 1.0), (5.0, 5.0, 1.0))],
                 bounds=(-5.0, 5.0, -5.0, 5.0))  # fmt: skip
     save_scene(box, tmp_path / "solid.json")
@@ -595,3 +596,22 @@ def test_train_step_bench_splits_an_iteration_into_parts_that_add_up_and_restore
     assert r["sim_render_loss_share"] == pytest.approx(inputs + shares["sim_and_losses"], abs=1e-3)
     assert r["input_only_share"] == pytest.approx(inputs / (1 - shares["sim_and_losses"]), abs=1e-3)
     assert inputs < r["input_only_share"] < r["sim_render_loss_share"]
+
+
+def test_the_share_of_thrown_obstacles_that_hit_separates_methods() -> None:
+    from fly360.bench.tables import hit_share_table
+
+    spec = TaskSpec("hover", "park", None, 3, 5.0, 0.3, 12.0)
+    blind = run(Setting(spec, "no-avoid", None, 3, 0))
+    oracle = run(Setting(spec, "oracle", None, 3, 0))
+    for result in (blind, oracle):
+        s = result.summary
+        assert s["throws"] == sum(result.batch.launcher.throws.sum(1).tolist()) > 0
+        for ep in result.episodes:  # a throw that hits is a collision; each throw counts once
+            assert 0 <= ep["throws_hit"] <= ep["throws"] and (ep["throws_hit"] > 0) <= ep["collided"]
+    assert blind.summary["throws_hit"] > oracle.summary["throws_hit"]
+    assert blind.summary["hit_share"] == blind.summary["throws_hit"] / blind.summary["throws"]
+    doc = {"runs": [{"method": m, "label": "hover-park-k3-s5", "depth_noise": 0.0, "spec": spec.resolved().to_dict(),
+                     "summary": r.summary} for m, r in (("no-avoid", blind), ("oracle", oracle))]}  # fmt: skip
+    table = hit_share_table(doc, "hover")
+    assert f"({blind.summary['throws_hit']}/{blind.summary['throws']})" in table and "| oracle |" in table

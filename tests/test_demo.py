@@ -27,9 +27,20 @@ def test_demo_flies_both_shipped_policies_and_writes_plots_and_video(tmp_path: P
     assert frames >= 10 and height > width / 2  # two replays stacked
 
 
-def test_demo_without_weights_still_runs_the_references(tmp_path: Path, capsys) -> None:
+def test_demo_refuses_a_weights_folder_without_the_learned_policies(tmp_path: Path, capsys) -> None:
     out = tmp_path / "demo"
-    assert main(["demo", "--out", str(out), "--trials", "1", "--duration", "1", "--weights", str(tmp_path)]) == 0
+    assert main(["demo", "--out", str(out), "--trials", "1", "--duration", "1", "--weights", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "no fly360 checkpoint" in err and "Traceback" not in err
+    assert not out.exists()  # refused before any work
+
+
+def test_demo_from_another_folder_flies_the_shipped_policies(tmp_path: Path, monkeypatch, capsys) -> None:
+    monkeypatch.chdir(tmp_path)  # no weights/ here: the shipped ones are package data
+    assert main(["demo", "--out", "d", "--trials", "1", "--duration", "1"]) == 0
     printed = capsys.readouterr().out
-    assert "no shipped fly360 checkpoint" in printed and "oracle hover park" in printed
-    assert (out / "hover-side-by-side.mp4").is_file()
+    for method in ("fly360", "zhang2025-cnn"):
+        assert f"{method} hover park K=3" in printed and (tmp_path / "d" / f"hover-{method}" / "results.json").is_file()
+    assert main(["demo", "--out", "d", "--trials", "0"]) == 2  # an existing output is kept ...
+    assert "--force" in capsys.readouterr().err
+    assert main(["demo", "--out", "d", "--trials", "0", "--force"]) == 0  # ... unless asked

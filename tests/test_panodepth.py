@@ -286,8 +286,7 @@ def test_train_depth_cli(tmp_path, capsys):
     assert main(["train-depth", "--out", run, "--resume", "--iterations", "3", "--no-progress"]) == 2
     assert main(["train-depth", "--out", str(tmp_path / "empty"), "--resume"]) == 2
     assert "no checkpoint to resume" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        main([*base, "--iterations", "2", "--minutes", "1"])
+    assert main([*base, "--iterations", "2", "--minutes", "1"]) == 2  # argparse: not both
 
 
 def test_train_depth_stopped_by_sigterm_checkpoints_and_resumes(tmp_path, capsys, monkeypatch, signal_after_iteration):

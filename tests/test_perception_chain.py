@@ -123,7 +123,7 @@ def test_metrics_against_closed_form():
 
 def test_depth_eval_cli_end_to_end(tmp_path):
     out = tmp_path / "exact"
-    args = ["depth-eval", "--backend", "oracle", "--worlds", "1", "--views", "2", "--height", "32"]
+    args = ["depth-eval", "--depth", "oracle", "--worlds", "1", "--views", "2", "--depth-height", "32"]
     assert main([*args, "--out", str(out)]) == 0
     doc = json.loads((out / "depth_eval.json").read_text())
     assert doc["overall"]["abs_rel"] == 0.0 and doc["overall"]["delta1"] == 1.0 and doc["overall"]["pixels"] > 500
@@ -133,5 +133,5 @@ def test_depth_eval_cli_end_to_end(tmp_path):
     assert main([*args, "--noise", "gaussian", "--gamma", "0.05", "--out", str(noisy)]) == 0
     rmse = json.loads((noisy / "depth_eval.json").read_text())["overall"]["rmse"]
     assert 0.2 < rmse < 2.0  # 0.05 x a mean depth of some 10-25 m
-    assert main(["depth-eval", "--backend", "panodepth", "--checkpoint", str(tmp_path / "no"), "--out",
+    assert main(["depth-eval", "--depth", "panodepth", "--depth-checkpoint", str(tmp_path / "no"), "--out",
                  str(tmp_path / "e")]) == 2  # fmt: skip

@@ -339,7 +339,7 @@ def test_cli_writes_depth_and_rgb(tmp_path) -> None:
     assert np.load(tmp_path / "cube.npy").shape == (6, 8, 8)
     assert iio.imread(tmp_path / "cube.png").shape == (8, 48, 3)
     assert main(["render", *common, "--rig", "dual-fisheye", "--fov", "190", "--height", "8",
-                 "--out", str(tmp_path / "f.npy"), "--backend", "torch"]) == 0  # fmt: skip
+                 "--out", str(tmp_path / "f.npy"), "--renderer", "torch"]) == 0  # fmt: skip
     assert np.load(tmp_path / "f.npy").shape == (2, 8, 8)
     assert main(["render", str(tmp_path / "missing.json"), "--out", str(tmp_path / "x.npy")]) == 2
     assert main(["render", *common, "--max-range", "-1", "--out", str(tmp_path / "x.npy")]) == 2

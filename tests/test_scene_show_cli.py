@@ -99,6 +99,4 @@ def test_cli_bad_generate_arguments(tmp_path, capsys) -> None:
     assert "density" in capsys.readouterr().err
     assert main([*args, "--option", "kind=forest"]) == 2
     assert "takes options" in capsys.readouterr().err
-    with pytest.raises(SystemExit) as exc:  # argparse refuses an unknown env itself
-        main(["scene", "generate", "--env", "moon", "--out", "x.json"])
-    assert exc.value.code == 2
+    assert main(["scene", "generate", "--env", "moon", "--out", "x.json"]) == 2  # argparse refuses an unknown env

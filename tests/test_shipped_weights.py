@@ -36,11 +36,11 @@ def test_shipped_policy_matches_its_training_run(name: str) -> None:
 
 @pytest.mark.parametrize("name", sorted(SHIPPED))
 def test_shipped_policy_flies_the_benchmark(name: str, tmp_path: Path) -> None:
-    method = read_config(WEIGHTS / name)["method"]
     out = tmp_path / name
-    argv = ["bench", "--method", method, "--checkpoint", str(WEIGHTS / name), "--task", "hover", "--env", "park",
+    argv = ["bench", "--checkpoint", str(WEIGHTS / name), "--task", "hover", "--env", "park",
             "--trials", "1", "--duration", "1", "--out", str(out)]  # fmt: skip
     assert main(argv) == 0
     doc = json.loads((out / "results.json").read_text())
     assert doc["setting"]["checkpoint"] == str(WEIGHTS / name)
+    assert doc["setting"]["method"] == name  # the label comes from the checkpoint (fly360-free-yaw too)
     assert all(math.isfinite(ep["collision_time"]) for ep in doc["episodes"])

@@ -1,4 +1,4 @@
-"""The ``fly360`` command. Each sub-command lives next to the code it drives and registers itself here."""
+"""The fly360 command. Each sub-command lives next to the code it drives and registers itself here."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ import importlib
 import sys
 
 from fly360.errors import Fly360Error
+from fly360.flags import Parser
 from fly360.runs import provenance
 
 # Modules exposing ``register(subparsers)``; each adds its sub-commands with ``set_defaults(func=...)``.
@@ -20,11 +21,18 @@ COMMAND_MODULES = (
     "fly360.deploy.cli",
     "fly360.perception.train_depth",
     "fly360.perception.cli",
+    "fly360.doctor",
+)
+
+
+DESCRIPTION = (
+    "Fly360: omnidirectional obstacle avoidance within drone view. Simulator, renderer, policies, training, "
+    "the paper's benchmark, perception and deployment. 'fly360 COMMAND --help' describes each command."
 )
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="fly360", description=__doc__)
+    parser = Parser(prog="fly360", description=DESCRIPTION)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in COMMAND_MODULES:
         try:
@@ -38,11 +46,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:  # --help, or a bad argument (its one-line message is already on stderr)
+        return int(exc.code or 0)
     provenance.COMMAND = ["fly360", *(sys.argv[1:] if argv is None else argv)]  # what results record
     try:
         return int(args.func(args) or 0)
-    except (Fly360Error, FileNotFoundError) as exc:
+    except (Fly360Error, OSError) as exc:  # bad input, or a file the system refused: one line, no traceback
         print(f"fly360 {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

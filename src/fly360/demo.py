@@ -17,7 +17,11 @@ import numpy as np
 import torch
 
 from fly360.cameras import erp_rig
+from fly360.errors import Fly360Error
+from fly360.flags import add_force, non_negative_int, positive_float
 from fly360.geometry import rpy_to_matrix
+from fly360.runs.folders import check_output
+from fly360.shipped import weights_dir
 
 
 def run_demo(out: Path, *, env: str = "park", seed: int = 0, height: int = 256, width: int = 512) -> dict[str, Path]:
@@ -75,18 +79,12 @@ def run_hover_demo(out: Path, *, trials: int, duration: float, seed: int, weight
     """Hover in the park with the references and the shipped checkpoints (``fly360`` beside ``zhang2025-cnn``).
 
     Writes each method's run and trajectory plot, ``hover-comparison.png`` (SR and CT per method) and
-    ``hover-side-by-side.mp4`` (trial 0 flown by the shipped policies, or by ``no-avoid`` where one is missing).
-    Returns the paths written."""
+    ``hover-side-by-side.mp4`` (trial 0 flown by the shipped policies). Returns the paths written."""
     from fly360.bench import Setting, run, save
     from fly360.bench.replay import plot_run, replay_side_by_side
     from fly360.tasks import TaskSpec
 
-    methods: list[tuple[str, str | None]] = [("no-avoid", None), ("oracle", None)]
-    for name in SHIPPED:
-        if (weights / name / "config.json").is_file():
-            methods.append((name, str(weights / name)))
-        else:
-            print(f"  (no shipped {name} checkpoint under {weights}: skipped)")
+    methods = [("no-avoid", None), ("oracle", None), *learned_checkpoints(weights)]
     spec = TaskSpec("hover", env="park", objects=3, speed=2.5, duration=duration)
     title = f"hover, park, 3 spheres of 0.3 m at 2.5 m/s, {trials} trials of {duration:g} s"
     paths: dict[str, Path] = {}
@@ -99,9 +97,7 @@ def run_hover_demo(out: Path, *, trials: int, duration: float, seed: int, weight
         summaries[method] = result.summary
         print(result.line())
     paths["comparison"] = _comparison_plot(summaries, out / "hover-comparison.png", title)
-    learned = [m for m, c in methods if c is not None]
-    shown = (learned + ["no-avoid"])[:2]  # no-avoid stands in for a missing checkpoint
-    paths["video"] = replay_side_by_side([out / f"hover-{m}" for m in shown], 0, out / "hover-side-by-side.mp4",
+    paths["video"] = replay_side_by_side([out / f"hover-{m}" for m in SHIPPED], 0, out / "hover-side-by-side.mp4",
                                          stride=2)  # fmt: skip
     for name, path in paths.items():
         print(f"  {name:14s} {path}")
@@ -109,6 +105,15 @@ def run_hover_demo(out: Path, *, trials: int, duration: float, seed: int, weight
 
 
 SHIPPED = ("fly360", "zhang2025-cnn")  # the paper's method and its strongest forward-view baseline
+
+
+def learned_checkpoints(weights: Path) -> list[tuple[str, str | None]]:
+    """``(method, checkpoint folder)`` of the policies the demo flies; a missing one is an error."""
+    for name in SHIPPED:
+        if not (weights / name / "config.json").is_file():
+            raise Fly360Error(f"--weights {weights}: no {name} checkpoint ({name}/config.json); the demo flies "
+                              f"{' and '.join(SHIPPED)}; the shipped ones are in {weights_dir()}")  # fmt: skip
+    return [(name, str(weights / name)) for name in SHIPPED]
 
 
 def _comparison_plot(summaries: dict[str, dict], path: Path, title: str) -> Path:
@@ -138,18 +143,27 @@ def _comparison_plot(summaries: dict[str, dict], path: Path, title: str) -> Path
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("demo", help="the main demo: render a panorama of a generated park world")
-    p.add_argument("--out", type=Path, default=Path("demo"), help="output directory")
-    p.add_argument("--env", default="park")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--trials", type=int, default=4, help="hover trials per method (0: panorama only)")
-    p.add_argument("--duration", type=float, default=30.0, help="hover episode length, s (the benchmark: 120)")
-    p.add_argument("--weights", type=Path, default=Path("weights"), help="folder of shipped checkpoints")
+    from fly360.scene.generators import EVAL_ENVS
+
+    p = sub.add_parser("demo", help="the main demo: a panorama of a generated park world, then a short hover benchmark")
+    p.add_argument("--out", type=Path, default=Path("demo"), help="output folder (default demo)")
+    p.add_argument("--env", default="park", choices=EVAL_ENVS, help="world of the panorama (default park)")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="world and trial seed (default 0)")
+    p.add_argument("--trials", type=non_negative_int, default=4, help="hover trials per method (0: panorama only)")
+    p.add_argument("--duration", type=positive_float, default=30.0,
+                   help="hover episode length, s (the benchmark: 120)")  # fmt: skip
+    p.add_argument("--weights", type=Path, default=None,
+                   help="folder of checkpoints (default: the shipped weights, package data)")  # fmt: skip
+    add_force(p, "output folder")
     p.set_defaults(func=_main)
 
 
 def _main(args: argparse.Namespace) -> int:
+    check_output(args.out, folder=True, force=args.force)
+    weights = args.weights or weights_dir()
+    if args.trials > 0 or args.weights is not None:
+        learned_checkpoints(weights)  # refused before any work
     run_demo(args.out, env=args.env, seed=args.seed)
     if args.trials > 0:
-        run_hover_demo(args.out, trials=args.trials, duration=args.duration, seed=args.seed, weights=args.weights)
+        run_hover_demo(args.out, trials=args.trials, duration=args.duration, seed=args.seed, weights=weights)
     return 0

@@ -20,6 +20,34 @@ from fly360.sim import camera_pose
 REFERENCES = ("no-avoid", "oracle", "circling")  # need no checkpoint and see no depth
 
 
+def resolve_method(method: str | None, checkpoint: str | Path | None) -> tuple[str, str | None]:
+    """``(label, checkpoint folder)`` of a benchmark run. The label of a policy comes from its checkpoint
+    (:func:`fly360.policies.checkpoint.label`); a ``method`` that disagrees with it is refused, as is a
+    checkpoint given to a reference. A learned method named without a checkpoint flies its shipped weights."""
+    from fly360.policies.checkpoint import label
+    from fly360.shipped import POLICIES, resolve_checkpoint, shipped
+
+    if method in REFERENCES:
+        if checkpoint is not None:
+            raise Fly360Error(f"the {method!r} reference takes no checkpoint; drop --checkpoint {checkpoint}")
+        return method, None
+    if checkpoint is None:
+        if method is None:
+            raise Fly360Error("--method or --checkpoint is required (or --suite)")
+        if method not in POLICIES:
+            raise Fly360Error(f"unknown method {method!r}: one of {', '.join((*REFERENCES, *POLICIES))}, "
+                              "or --checkpoint DIR for a trained policy")  # fmt: skip
+        return method, str(shipped(method))
+    path = resolve_checkpoint(checkpoint)
+    found = label(path)
+    if method is not None and method != found:
+        raise Fly360Error(
+            f"--method {method} disagrees with --checkpoint {checkpoint}, which holds {found!r}: "
+            "drop --method (the label comes from the checkpoint) or give that method's checkpoint"
+        )
+    return found, str(path)
+
+
 class DepthNoise:
     """Robustness study: the policy sees ``D + eps``, ``eps ~ N(0, (gamma * mean(D))^2)`` per frame."""
 

@@ -9,21 +9,25 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from fly360.bench.methods import REFERENCES, make_controller
 from fly360.bench.metrics import episode_metrics, summarize
 from fly360.control import Controller
 from fly360.errors import Fly360Error, require_number
+from fly360.runs.checkpoint import atomic_directory
 from fly360.runs.folders import output_dir
 from fly360.runs.provenance import provenance
 from fly360.scene.io import save_scene
 from fly360.sim import up_vector
+from fly360.stopping import StopRequest
 from fly360.tasks import TaskBatch, TaskSpec
 from fly360.tasks.follow import OFFSET as FOLLOW_OFFSET
 
@@ -33,6 +37,10 @@ FORMAT = "fly360-bench-run"
 # such a machine (the shipped fly360 on hover seeds 0-7: 39/80 in fp32, 28/80 in bf16; docs/benchmark.md).
 BENCH_CONV_DTYPE = "float32"
 RECORDED = ("p", "v", "a", "yaw", "goal", "subject", "dt", "hit", "clearance", "obstacles")
+
+
+class Interrupted(Fly360Error):
+    """A run stopped (SIGINT, SIGTERM) before it flew anything worth keeping."""
 
 
 @dataclass(frozen=True)
@@ -94,9 +102,17 @@ class Run:
             f"{self.setting.describe()}: SR {s['successes']}/{s['trials']} "
             f"(95% {100 * s['sr_low']:.0f}-{100 * s['sr_high']:.0f}%)  CT {s['ct']:.2f} s  "
             f"track {s['tracking_error']:.2f} m  min clear {s['min_clearance_worst']:.2f} m  "
-            f"speed {s['mean_speed']:.2f} m/s  ({self.setting.trials} trials, seed {self.setting.seed}, "
-            f"{self.wall_s:.1f} s)"
+            f"speed {s['mean_speed']:.2f} m/s{self.throws_note()}  ({self.setting.trials} trials, "
+            f"seed {self.setting.seed}, {self.wall_s:.1f} s{self.incomplete_note()})"
         )
+
+    def throws_note(self) -> str:
+        s = self.summary
+        return f"  throws hit {s['throws_hit']}/{s['throws']}" if s.get("throws") else ""
+
+    def incomplete_note(self) -> str:
+        s = self.summary
+        return "" if s.get("complete", True) else f"; incomplete: {s['steps_flown']} of {s['steps']} steps"
 
 
 @contextmanager
@@ -111,10 +127,22 @@ def single_thread():
         torch.set_num_threads(before)
 
 
-def run(setting: Setting, controller: Controller | None = None, *, duration: float | None = None) -> Run:
-    """Run every trial of ``setting`` as one batch and compute the metrics (``duration`` overrides the spec's)."""
+def with_duration(setting: Setting, duration: float | None) -> Setting:
+    """``setting`` with its spec resolved and, unless ``duration`` is ``None``, that episode length."""
     spec = setting.spec if duration is None else TaskSpec(**{**asdict(setting.spec), "duration": duration})
-    setting = replace(setting, spec=spec.resolved())
+    return replace(setting, spec=spec.resolved())
+
+
+def run(setting: Setting, controller: Controller | None = None, *, duration: float | None = None,
+        progress: bool = False, stop: StopRequest | None = None,
+        started: Callable[[Setting], None] | None = None) -> Run:  # fmt: skip
+    """Run every trial of ``setting`` as one batch and compute the metrics (``duration`` overrides the spec's).
+
+    ``progress``: a progress bar of trial-steps on stderr (off where stderr is not a terminal). ``stop``: when
+    it is set (SIGINT, SIGTERM) the current control step ends the run; the result then covers the steps flown
+    and its summary says ``complete: false``. ``started`` is called once the trials are built, before the first
+    step (the CLI says what it flies)."""
+    setting = with_duration(setting, duration)
     require_number(setting.trials, "trials", positive=True, integer=True)
     if controller is None:
         controller = make_controller(setting.method, setting.checkpoint, depth_noise=setting.depth_noise,
@@ -128,25 +156,67 @@ def run(setting: Setting, controller: Controller | None = None, *, duration: flo
         controller.reset(batch.trials)
         situation = batch.situation()
         steps: dict[str, list] = {k: [] for k in (*RECORDED, "up")}
-        while not batch.done:
-            u, v_hat = controller.act(situation)
-            rec = batch.advance(u, v_hat)
-            for key in RECORDED:
-                steps[key].append(getattr(rec, key))
-            steps["up"].append(up_vector(batch.state))
-            situation = batch.situation()
+        if started is not None:
+            started(setting)
+        bar = tqdm(total=batch.steps * batch.trials, unit=" trial-steps", unit_scale=True, leave=False,
+                   desc=setting.label(), disable=None if progress else True, dynamic_ncols=True)  # fmt: skip
+        with bar:
+            while not batch.done and not stop:
+                u, v_hat = controller.act(situation)
+                rec = batch.advance(u, v_hat)
+                for key in RECORDED:
+                    steps[key].append(getattr(rec, key))
+                steps["up"].append(up_vector(batch.state))
+                situation = batch.situation()
+                bar.update(batch.trials)
+    if not steps["dt"]:
+        raise Interrupted(f"{setting.describe()}: stopped before its first control step; nothing to keep")
     record = {k: torch.stack(v).numpy() for k, v in steps.items()}
     episodes = episode_metrics(record["hit"], record["dt"], record["p"], record["goal"], record["v"],
                                record["a"], record["clearance"], batch.drone_radius)  # fmt: skip
+    flown = len(steps["dt"])
+    throws, hits = batch.launcher.throws.sum(1).tolist(), batch.throws_hit.tolist()
     for i, ep in enumerate(episodes):
-        ep["trial"], ep["world_seed"] = i, batch.world_seeds[i]
-    return Run(setting, summarize(episodes), episodes, record, batch, time.perf_counter() - start)
+        ep["trial"], ep["world_seed"], ep["steps"] = i, batch.world_seeds[i], flown
+        ep["throws"], ep["throws_hit"] = int(throws[i]), int(hits[i])
+    summary = summarize(episodes)
+    summary.update(complete=flown == batch.steps, steps_flown=flown, steps=batch.steps)
+    return Run(setting, summary, episodes, record, batch, time.perf_counter() - start)
 
 
 def save(result: Run, out: str | Path) -> Path:
     """Write the run directory (``results.json``, ``episodes.npz``, ``scenes/``); returns ``results.json``."""
     out = Path(out)
-    output_dir(out / "scenes")
+    output_dir(out.parent)
+    with atomic_directory(out) as tmp:  # a reader (or --resume) never sees half a run; --force replaces one
+        output_dir(tmp / "scenes")
+        _write_run(result, tmp)
+    return out / "results.json"
+
+
+def identity(setting: Setting) -> dict:
+    """What decides a run's trials: equal identities give equal results on one host (``bench --resume``
+    skips a setting whose saved run has it). The checkpoint counts by the digest of its weights."""
+    from fly360.policies.checkpoint import digest
+
+    s = setting.spec.resolved()
+    doc = {
+        "method": setting.method,
+        "checkpoint_sha256": digest(setting.checkpoint) if setting.checkpoint is not None else None,
+        "trials": setting.trials,
+        "seed": setting.seed,
+        "depth_noise": setting.depth_noise,
+        "fast_policy": setting.fast_policy,
+        "depth": setting.depth,
+        "depth_checkpoint": setting.depth_checkpoint,
+        "depth_height": setting.depth_height,
+        "oracle_noise": setting.oracle_noise if setting.depth == "oracle" else None,
+        **s.to_dict(),
+    }
+    return json.loads(json.dumps(doc))  # as a saved one reads back (tuples as lists)
+
+
+def _write_run(result: Run, out: Path) -> None:
     b = result.batch
     for i, w in enumerate(b.worlds):
         save_scene(w, out / "scenes" / f"trial_{i:02d}.json")
@@ -155,6 +225,7 @@ def save(result: Run, out: str | Path) -> Path:
     doc = {
         "format": FORMAT,
         "version": 1,
+        "identity": identity(s),
         "setting": {
             "method": s.method,
             "checkpoint": s.checkpoint,
@@ -185,9 +256,7 @@ def save(result: Run, out: str | Path) -> Path:
         "line": result.line(),
         "provenance": provenance(),
     }
-    path = out / "results.json"
-    path.write_text(json.dumps(doc, indent=1))
-    return path
+    (out / "results.json").write_text(json.dumps(doc, indent=1))
 
 
 def load_results(run_dir: str | Path) -> dict:

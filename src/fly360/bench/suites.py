@@ -13,10 +13,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from fly360.bench.methods import REFERENCES
-from fly360.bench.protocol import Run, Setting, run, save
+from fly360.bench.protocol import Run, Setting, identity, load_results, run, save, with_duration
 from fly360.errors import Fly360Error
 from fly360.policies.checkpoint import FORMAT as POLICY_FORMAT
+from fly360.runs.folders import write_text
 from fly360.runs.provenance import provenance
+from fly360.stopping import StopRequest
 from fly360.tasks import TaskSpec
 
 GAMMAS = (0.0, 0.05, 0.1, 0.2)
@@ -86,13 +88,17 @@ def run_suite(name: str, out: str | Path, *, checkpoints: str | Path | None = No
               trials: int = 10, seed: int = 0, duration: float | None = None, fast_policy: bool = True,
               log: Callable[[str], None] = print, depth: str | None = None, depth_checkpoint: str | None = None,
               depth_height: int | None = None, oracle_noise: str = "gaussian",
-              tasks: list[str] | None = None) -> dict:  # fmt: skip
+              tasks: list[str] | None = None, resume: bool = False, progress: bool = False,
+              stop: StopRequest | None = None) -> dict:  # fmt: skip
     """Run suite ``name`` for the checkpoints under ``checkpoints`` and the references (or only ``methods``).
 
     Writes ``OUT/<method>/<setting>/`` run directories, ``OUT/suite.json`` (every summary) and
     ``OUT/tables.md`` (our figures beside the paper's). Depth-blind references run only at gamma 0.
     ``depth``: learned methods run the full RGB chain with that depth backend (references never see depth).
     ``tasks``: run only the suite's settings of these tasks (e.g. re-measure the follow rows).
+    ``resume``: keep every setting whose run directory already holds a complete run of the same
+    :func:`~fly360.bench.protocol.identity`. ``stop`` set (SIGINT, SIGTERM): the current setting keeps the steps
+    it flew (marked incomplete), and ``suite.json`` and ``tables.md`` cover the settings done (``complete: false``).
     """
     if name not in SUITES:
         raise Fly360Error(f"unknown suite {name!r} (one of {', '.join(SUITES)})")
@@ -111,26 +117,46 @@ def run_suite(name: str, out: str | Path, *, checkpoints: str | Path | None = No
     out = Path(out)
     chain = {"depth": depth, "depth_checkpoint": depth_checkpoint, "depth_height": depth_height,
              "oracle_noise": oracle_noise}  # fmt: skip
-    rows, start = [], time.perf_counter()
-    for method in wanted:
-        for entry in entries:
-            if method in REFERENCES and entry.depth_noise > 0:
-                continue
-            setting = Setting(entry.spec, method, found.get(method), trials, seed, entry.depth_noise, fast_policy,
-                              **({} if method in REFERENCES else chain))  # fmt: skip
-            result: Run = run(setting, duration=duration)
-            save(result, out / method / setting.label())
+    settings = [with_duration(Setting(e.spec, m, found.get(m), trials, seed, e.depth_noise, fast_policy,
+                                      **({} if m in REFERENCES else chain)), duration)
+                for m in wanted for e in entries if not (m in REFERENCES and e.depth_noise > 0)]  # fmt: skip
+    rows, kept, start = [], 0, time.perf_counter()
+    for setting in settings:
+        run_dir = out / setting.method / setting.label()
+        summary = _saved_summary(run_dir, setting) if resume else None
+        if summary is None:
+            if stop:
+                break
+            result: Run = run(setting, progress=progress, stop=stop)
+            save(result, run_dir)
             log(result.line())
-            rows.append({"method": method, "label": setting.label(), "depth_noise": entry.depth_noise,
-                         "spec": result.batch.spec.to_dict(), "summary": result.summary,
-                         "wall_s": round(result.wall_s, 3)})  # fmt: skip
+            if not result.summary["complete"]:
+                break
+            summary, wall = result.summary, result.wall_s
+        else:
+            kept += 1
+            wall = summary.pop("wall_s")
+        rows.append({"method": setting.method, "label": setting.label(), "depth_noise": setting.depth_noise,
+                     "spec": setting.spec.to_dict(), "summary": summary, "wall_s": round(wall, 3)})  # fmt: skip
+    if kept:
+        log(f"kept {kept} finished setting(s) of an earlier run in {out} (--resume)")
     doc = {"suite": name, "trials": trials, "seed": seed, "duration": duration, "methods": wanted, "tasks": tasks,
-           "runs": rows,
+           "runs": rows, "complete": len(rows) == len(settings),
            "depth": depth, "depth_checkpoint": depth_checkpoint,
            "wall_s": round(time.perf_counter() - start, 3), "provenance": provenance()}  # fmt: skip
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "suite.json").write_text(json.dumps(doc, indent=1))
     from fly360.bench.tables import write_tables
 
+    write_text(out / "suite.json", json.dumps(doc, indent=1))
     write_tables(doc, out / "tables.md")
     return doc
+
+
+def _saved_summary(run_dir: Path, setting: Setting) -> dict | None:
+    """The summary (with ``wall_s``) of a complete saved run of ``setting`` in ``run_dir``, else ``None``."""
+    try:
+        doc = load_results(run_dir)
+    except Fly360Error:
+        return None
+    if doc.get("identity") != identity(setting) or not doc["summary"].get("complete", False):
+        return None
+    return {**doc["summary"], "wall_s": doc.get("wall_s", 0.0)}

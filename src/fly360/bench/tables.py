@@ -9,6 +9,8 @@ from __future__ import annotations
 import csv
 from pathlib import Path
 
+from fly360.runs.folders import write_text
+
 PAPER_DIR = Path(__file__).parent / "paper"
 PAPER_NAME = {"vit-lstm": "vit", "vit-fc": "vit"}  # our registry names -> the paper's row names
 REFERENCE_VIEW = {"no-avoid": "reference", "oracle": "reference (privileged)", "circling": "reference (blind motion)"}
@@ -158,6 +160,30 @@ def obstacle_size_table(doc: dict) -> str:
     return "\n".join(lines)
 
 
+def hit_share_table(doc: dict, task: str) -> str:
+    """Thrown obstacles that hit the drone, of those thrown, per method and setting of ``task`` (depth noise 0):
+    it still ranks methods where every SR is 0. Empty when the runs do not count throws."""
+    runs = [r for r in doc["runs"] if r["spec"]["task"] == task and r["depth_noise"] == 0
+            and r["summary"].get("throws")]  # fmt: skip
+    if not runs:
+        return ""
+    labels = list(dict.fromkeys(r["label"] for r in runs))
+    methods = list(dict.fromkeys(r["method"] for r in runs))
+    by = {(r["method"], r["label"]): r["summary"] for r in runs}
+    lines = ["| Method | " + " | ".join(labels) + " | all |", "|" + "---|" * (len(labels) + 2)]
+    for m in methods:
+        cells, hit, thrown = [], 0, 0
+        for label in labels:
+            s = by.get((m, label))
+            if s is None:
+                cells.append("-")
+                continue
+            hit, thrown = hit + s["throws_hit"], thrown + s["throws"]
+            cells.append(f"{100 * s['hit_share']:.1f}% ({s['throws_hit']}/{s['throws']})")
+        lines.append(f"| {m} | " + " | ".join(cells) + f" | {100 * hit / max(thrown, 1):.1f}% |")
+    return "\n".join(lines)
+
+
 def write_tables(doc: dict, path: str | Path) -> Path:
     """``tables.md`` for a suite document (see :func:`fly360.bench.suites.run_suite`)."""
     head = [
@@ -169,11 +195,17 @@ def write_tables(doc: dict, path: str | Path) -> Path:
         "CT = mean total collision time over all trials (s).",
         "",
     ]
+    if not doc.get("complete", True):
+        done = len(doc["runs"])
+        head += [f"Incomplete: {done} settings done; `fly360 bench --suite ... --resume` runs the rest.", ""]
     if doc["suite"] == "paper":
         body = []
         for task, title in (("hover", "Hovering maintenance"), ("follow", "Dynamic target following"),
                             ("film", "Fixed-trajectory filming")):  # fmt: skip
             body += [f"## {title}", "", task_table(doc, task), ""]
+            hits = hit_share_table(doc, task)
+            if hits:
+                body += ["Thrown obstacles that hit the drone, of those thrown (ours only):", "", hits, ""]
         body += ["## Task means (the paper's claim)", "", "Mean over each task's settings: SR out of 10, CT in s.",
                  "", claim_table(doc), ""]  # fmt: skip
     elif doc["suite"] == "robustness":
@@ -181,6 +213,4 @@ def write_tables(doc: dict, path: str | Path) -> Path:
     else:
         body = ["## Hover CT versus obstacle radius, 5 m/s (paper figures are Fly360's)", "",
                 obstacle_size_table(doc), ""]  # fmt: skip
-    path = Path(path)
-    path.write_text("\n".join(head + body))
-    return path
+    return write_text(path, "\n".join(head + body))

@@ -48,7 +48,7 @@ class Perception:
             if frame.depth is None:
                 raise Fly360Error(
                     "the oracle backend needs truth depth with each frame (fly360 sitl sends it; a camera cannot): "
-                    "use --backend panodepth or unik3d"
+                    "use --depth panodepth or unik3d"
                 )
             return int(frame.depth.shape[0])
         return self.pano_height or 2 * self.height

@@ -36,6 +36,7 @@ from safetensors.torch import load_file, save_file
 from torch import Tensor
 
 from fly360.errors import Fly360Error, require_number
+from fly360.flags import alias, non_negative_int, positive_float, positive_int
 from fly360.perception.depth_data import DataConfig, sample_batch
 from fly360.perception.panodepth import (
     CONFIG,
@@ -46,6 +47,7 @@ from fly360.perception.panodepth import (
     save_network,
 )
 from fly360.runs.checkpoint import atomic_directory, check_resumable, optimizer_tensors, restore_optimizer
+from fly360.runs.folders import check_output
 from fly360.runs.log import LOG_NAME, RunLog, read_log
 from fly360.stopping import StopRequest
 
@@ -200,6 +202,7 @@ class DepthTrainer:
         self._val: tuple[Tensor, Tensor] | None = None
         if resume:
             self._load()
+        self._write_config()
 
     # ----- run directory and checkpoints -----
     def _check_run_dir(self, resume: bool) -> None:
@@ -211,8 +214,11 @@ class DepthTrainer:
             check_resumable(saved.to_dict(), self.cfg.to_dict(), RESUMABLE_CHANGES, self.run_dir)
         elif ck.is_file():
             raise Fly360Error(f"{self.run_dir} already holds a run: pass --resume to continue it or pick another --out")
+
+    def _write_config(self) -> None:
+        """``config.json``, once the run is known to start: a refused run leaves no folder behind."""
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(self.cfg.to_dict(), indent=2, sort_keys=True) + "\n")
+        (self.run_dir / CONFIG).write_text(json.dumps(self.cfg.to_dict(), indent=2, sort_keys=True) + "\n")
 
     def save(self) -> Path:
         final = self.run_dir / CHECKPOINT_DIR
@@ -403,14 +409,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="run directory (config.json, log.csv, loss.png, checkpoint/)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     budget = p.add_mutually_exclusive_group()
-    budget.add_argument("--minutes", type=float, default=None, help="wall-clock budget (sets the iteration count)")
-    budget.add_argument("--iterations", type=int, default=None, help=f"gradient steps (default {DEFAULT_ITERATIONS})")
-    p.add_argument("--seed", type=int, default=None, help="run seed (default 0)")
+    budget.add_argument("--minutes", type=positive_float, default=None,
+                        help="wall-clock budget (sets the iteration count)")  # fmt: skip
+    budget.add_argument("--iterations", type=positive_int, default=None,
+                        help=f"gradient steps (default {DEFAULT_ITERATIONS})")  # fmt: skip
+    p.add_argument("--seed", type=non_negative_int, default=None, help="run seed (default 0)")
     p.add_argument("--preset", choices=PRESETS, default=None, help="standard (default) or tiny (tests)")
-    p.add_argument("--batch-size", type=int, default=None)
-    p.add_argument("--lr", type=float, default=None)
-    p.add_argument("--init", default=None, help="start from this panodepth checkpoint (fine-tuning)")
-    p.add_argument("--threads", type=int, default=None, help="torch/numba threads (default 1)")
+    p.add_argument("--batch-size", type=positive_int, default=None, help="panoramas per step")
+    p.add_argument("--lr", type=positive_float, default=None, help="AdamW learning rate")
+    init = p.add_argument("--init-from", dest="init", default=None, metavar="CHECKPOINT",
+                          help="start from this panodepth checkpoint's weights (fine-tuning)")  # fmt: skip
+    alias(p, "--init", init)
+    p.add_argument("--threads", type=positive_int, default=None, help="torch/numba threads (default 1)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd)
 
@@ -432,6 +442,7 @@ def config_from_args(args: argparse.Namespace) -> DepthTrainConfig:
 
 
 def _cmd(args: argparse.Namespace) -> int:
+    check_output(args.out, folder=True, force=True)  # the trainer refuses a finished run without --resume
     cfg = config_from_args(args)
     with StopRequest("finishing this iteration, then writing a checkpoint") as stop:
         trainer = DepthTrainer(cfg, args.out, resume=args.resume)

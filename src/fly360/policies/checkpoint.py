@@ -7,6 +7,8 @@ input spec), naming the file and the offending entry.
 
 from __future__ import annotations
 
+import hashlib
+import json
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +52,30 @@ def read_config(path: str | Path) -> dict[str, Any]:
         if not isinstance(config.get(key), kind):
             raise Fly360Error(f"checkpoint {cfg_path}: field {key!r} missing or not a {kind.__name__}")
     return config
+
+
+def label(path: str | Path) -> str:
+    """The method a checkpoint is: its network's registry name, with ``-free-yaw`` when a panoramic network was
+    trained with free yaw (``training.json``), as the paper's ``fly360-free-yaw`` ablation; forward-view
+    networks fly free yaw by nature and keep their name."""
+    config = read_config(path)
+    method = str(config["method"])
+    try:
+        yaw = json.loads((Path(path) / "training.json").read_text()).get("yaw")
+    except (OSError, json.JSONDecodeError, AttributeError):
+        yaw = None
+    forward_view = config["input_spec"].get("rig") == "pinhole"
+    return f"{method}-free-yaw" if yaw == "free" and not forward_view and not method.endswith("-free-yaw") else method
+
+
+def digest(path: str | Path) -> str:
+    """The first 16 hex digits of the SHA-256 of a checkpoint's weights file: what the weights are, whatever
+    folder they sit in (benchmark results record it; ``bench --resume`` compares it)."""
+    h = hashlib.sha256()
+    with open(Path(path) / WEIGHTS, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()[:16]
 
 
 def load(path: str | Path, *, device: str | torch.device = "cpu") -> Policy:

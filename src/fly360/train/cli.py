@@ -9,6 +9,8 @@ from pathlib import Path
 from typing import Any
 
 from fly360.errors import Fly360Error
+from fly360.flags import add_force, non_negative_int, positive_int
+from fly360.runs.folders import check_output
 from fly360.stopping import StopRequest
 from fly360.train.config import DEVICES, PRESETS, YAW_STRATEGIES, TrainConfig, field_names, preset
 from fly360.train.ship import WEIGHTS
@@ -63,6 +65,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from fly360.train.distill import Distiller
     from fly360.train.trainer import Trainer
 
+    check_output(args.out, folder=True, force=True)  # the trainer refuses an existing run without --resume
     cfg = config_from_args(args)
     distributed = _init_distributed(cfg.device)
     try:
@@ -89,6 +92,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
     from fly360.runs.log import plot_comparison, plot_run
 
     if args.compare is not None:
+        check_output(args.compare, force=args.force, flag="--compare")
         print(plot_comparison(args.runs, args.compare))
     elif len(args.runs) > 1:
         raise Fly360Error("several runs are drawn in one picture: give it a file name with --compare OUT.png")
@@ -100,6 +104,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
 def cmd_ship(args: argparse.Namespace) -> int:
     from fly360.train.ship import ship_run
 
+    check_output(args.out, folder=True, force=args.force)
     dest = ship_run(args.run, args.out, allow_unfinished=args.allow_unfinished, weights=args.weights)
     info = json.loads((dest / "training.json").read_text())
     done = f"{info['iterations']} iterations, {info['wall_clock_min']} min, {info['weights']} weights"
@@ -117,25 +122,27 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="paper (GPU), quick (2 CPU cores), distill (the oracle taught on 2 CPU cores), tiny (tests)",
     )
     p.add_argument("--yaw", choices=YAW_STRATEGIES, default=None, help="yaw strategy (default fixed-random)")
-    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--seed", type=non_negative_int, default=None, help="run seed (default 0)")
     p.add_argument("--out", type=Path, required=True, help="run directory")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
-    p.add_argument("--device", choices=DEVICES, default=None)
-    p.add_argument("--iterations", type=int, default=None, help="total gradient steps (sets the schedule)")
+    p.add_argument("--device", choices=DEVICES, default=None, help="cpu (default) or cuda")
+    p.add_argument("--iterations", type=positive_int, default=None, help="total gradient steps (sets the schedule)")
     p.add_argument("--init-from", dest="init_from", default=None, metavar="CHECKPOINT",
                    help="start from this policy checkpoint's weights (fine-tuning; same network)")  # fmt: skip
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="any TrainConfig field, e.g. batch_size=8")
-    p.add_argument("--stop-at", type=int, default=None, help="stop (with a checkpoint) after this iteration")
+    p.add_argument("--stop-at", type=positive_int, default=None, help="stop (with a checkpoint) after this iteration")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_train)
     q = sub.add_parser("plot", help="write loss.png (learning curves) for a training run directory")
     q.add_argument("runs", type=Path, nargs="+", metavar="run", help="training run directory (several with --compare)")
     q.add_argument("--compare", type=Path, default=None, metavar="OUT.png",
                    help="draw the validation curves of all the runs into this picture")  # fmt: skip
+    add_force(q, "--compare picture")
     q.set_defaults(func=cmd_plot)
     s = sub.add_parser("ship", help="copy a finished run's policy and its provenance (training.json) to weights/")
     s.add_argument("run", type=Path, help="training run directory")
     s.add_argument("--out", type=Path, required=True, help="destination, e.g. weights/fly360")
+    add_force(s, "checkpoint")
     s.add_argument("--allow-unfinished", action="store_true", help="ship a run that stopped before its schedule ended")
     s.add_argument("--weights", choices=WEIGHTS, default="auto",
                    help="last: the last step's weights; ema: their moving average (runs with ema_decay); "

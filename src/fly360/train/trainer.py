@@ -113,6 +113,7 @@ class Trainer:
             info = load_checkpoint(self.run_dir, self.policy, self.optimizer, self.ema)
             self.iteration, self.elapsed = int(info["iteration"]), float(info.get("elapsed_s", 0.0))
             self.last_val = info.get("last_val", {})
+        self._write_config()
         if self.world_size > 1:
             for p in self.policy.parameters():
                 dist.broadcast(p.data, 0)
@@ -128,7 +129,11 @@ class Trainer:
             check_resumable(saved.to_dict(), self.cfg.to_dict(), RESUMABLE_CHANGES, self.run_dir)
         elif has_checkpoint(self.run_dir):
             raise Fly360Error(f"{self.run_dir} already holds a run: pass --resume to continue it or pick another --out")
+
+    def _write_config(self) -> None:
+        """``config.json``, written once the run is known to start: a refused run leaves no folder behind."""
         if self.rank == 0:
+            path = self.run_dir / CONFIG_NAME
             self.run_dir.mkdir(parents=True, exist_ok=True)
             tmp = path.with_suffix(f".tmp{self.rank}")
             tmp.write_text(self.cfg.to_json() + "\n")  # on resume: the same options (device etc. may change)
