@@ -257,17 +257,33 @@ class OracleController:
         half of it, plus hovering in place. Each flight starts from the current velocity and relaxes to the
         candidate with the tracking ``gain``, so a drone already heading into a tree sees that it must turn
         early. Moving spheres are left to the dodge."""
-        s, p, v = self.settings, state.p, state.v
-        cand = _candidates(wanted)  # (B, C, 3)
+        s = self.settings
+        static = _static(scenes)
+        # ``wanted`` itself is candidate 0 at cost 0: where its flight is clear it wins, and only the blocked
+        # environments need the other candidates (the same choice, several times cheaper in open space).
+        blocked = self._gaps(state.p, state.v, wanted[:, None], static)[:, 0] < s.route_clearance
+        if not bool(blocked.any()):
+            return wanted
+        idx = blocked.nonzero()[:, 0]
+        sub = wanted[idx]
+        cand = _candidates(sub)  # (b, C, 3)
+        gap = self._gaps(state.p[idx], state.v[idx], cand, static.index(idx))
+        cost = ((cand - sub[:, None]) ** 2).sum(-1)
+        cost = torch.where(gap >= s.route_clearance, cost, 1e6 - gap.clamp(max=1e3))
+        out = wanted.clone()
+        out[idx] = cand[torch.arange(len(idx)), cost.argmin(1)]
+        return out
+
+    def _gaps(self, p: Tensor, v: Tensor, cand: Tensor, static: SceneBatch) -> Tensor:
+        """``(B, C)``: the smallest gap between the drone's sphere and static geometry along each candidate's
+        flight (from velocity ``v``, relaxing to the candidate with the tracking gain, over the horizon)."""
+        s = self.settings
         tau = torch.linspace(s.route_horizon / s.route_steps, s.route_horizon, s.route_steps, dtype=p.dtype)
         relax = ((1.0 - torch.exp(-s.gain * tau)) / s.gain)[None, None, :, None]
         drift = (v[:, None] - cand)[:, :, None] * relax  # the velocity still relaxing toward the candidate
         flight = p[:, None, None] + cand[:, :, None] * tau[None, None, :, None] + drift
         b, c = cand.shape[:2]
-        gap = signed_distance(flight.reshape(b, -1, 3), _static(scenes)).reshape(b, c, -1).amin(-1) - self.drone_radius
-        cost = ((cand - wanted[:, None]) ** 2).sum(-1)
-        cost = torch.where(gap >= s.route_clearance, cost, 1e6 - gap.clamp(max=1e3))
-        return cand[torch.arange(b), cost.argmin(1)]
+        return signed_distance(flight.reshape(b, -1, 3), static).reshape(b, c, -1).amin(-1) - self.drone_radius
 
 
 _AZIMUTHS = torch.deg2rad(torch.tensor([0.0, 15, -15, 30, -30, 45, -45, 60, -60, 90, -90, 120, -120, 150, -150, 180]))
