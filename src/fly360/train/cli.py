@@ -113,7 +113,7 @@ def cmd_ship(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("train", help="train a policy through the differentiable simulator")
+    p = sub.add_parser("train", help="train a policy: through the differentiable simulator, or taught by the oracle")
     p.add_argument("--method", default=None, help="policy registry name (default fly360)")
     p.add_argument(
         "--preset",
