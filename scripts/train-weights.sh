@@ -5,6 +5,8 @@
 #   NPROC=1 scripts/train-weights.sh       # one process, half as many episodes per iteration (not benchmarked)
 #   scripts/train-weights.sh                 # all of them
 #   scripts/train-weights.sh zhang2025-cnn   # only the named ones
+#   PRESET=distill scripts/train-weights.sh  # the oracle taught to each depth method (one process on both cores;
+#                                            # runs/<name>-distill; fly360-joint, an RGB network, is skipped)
 # Runs land in runs/<name> (log in runs/<name>.log); `fly360 plot runs/<name>` draws a run's curves.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -22,16 +24,24 @@ fly360-joint fly360-joint fixed-random"
 
 nproc=${NPROC:-2}
 [[ "$nproc" =~ ^[1-9][0-9]*$ ]] || { echo "NPROC must be a positive integer, got '$nproc'" >&2; exit 1; }
-train() { torchrun --standalone --nproc_per_node "$nproc" -m fly360.cli train "$@"; }
+preset=${PRESET:-quick}
+[[ "$preset" == quick || "$preset" == distill ]] || { echo "PRESET must be quick or distill, got '$preset'" >&2; exit 1; }
+if [[ "$preset" == distill ]]; then
+  train() { fly360 train --no-progress "$@"; }  # the distill trainer is one process
+else
+  train() { torchrun --standalone --nproc_per_node "$nproc" -m fly360.cli train "$@"; }
+fi
 
 want=" $* "
 while read -r name method yaw; do
   if [[ $# -gt 0 && "$want" != *" $name "* ]]; then continue; fi
+  if [[ "$preset" == distill && "$name" == fly360-joint ]]; then continue; fi
   run="runs/$name"
+  if [[ "$preset" == distill ]]; then run="runs/$name-distill"; fi
   if [[ -f "$run/checkpoint/trainer.json" ]]; then
-    train --out "$run" --resume >>"runs/$name.log" 2>&1
+    train --out "$run" --resume >>"$run.log" 2>&1
   else
-    train --method "$method" --preset quick --yaw "$yaw" --seed 0 --out "$run" >>"runs/$name.log" 2>&1
+    train --method "$method" --preset "$preset" --yaw "$yaw" --seed 0 --out "$run" >>"$run.log" 2>&1
   fi
   mkdir -p weights
   fly360 ship "$run" --out "weights/$name" --force

@@ -91,3 +91,21 @@ def test_distill_throughput_benchmark_reports_both_rates():
     out = module.measure("fly360", episodes=4, steps=6, batch=4, iterations=1, threads=1)
     assert out["collect_labelled_steps_per_s"] > 0 and out["train_samples_per_s"] > 0
     assert "cpu_flags" in out["machine"]
+
+
+@pytest.mark.parametrize(
+    ("method", "yaw"),
+    [("zhang2025-cnn", "free"), ("fly360-planar", "fixed-random"), ("cube6", "fixed-random"),
+     ("fisheye4", "fixed-random"), ("vit-lstm", "free"), ("fly360", "free")],
+)  # fmt: skip
+def test_every_depth_method_distils_with_its_own_rig_and_yaw(tmp_path, method, yaw):
+    cfg = tiny_distill(method=method, yaw=yaw, iterations=2, distill_rounds=1, distill_episodes=2, distill_steps=10,
+                       distill_window=6, distill_burn_in=2, batch_size=2)  # fmt: skip
+    d = Distiller(cfg, tmp_path)
+    before = [p.detach().clone() for p in d.policy.parameters()]
+    rows = d.run(progress=False)
+    assert len(rows) == 2 and all(torch.isfinite(torch.tensor(r["imitation_accel"])) for r in rows)
+    data = d.data[0]
+    assert data["x"].shape[:2] == (2, 10) and data["x"].shape[2:] == d.policy.spec.depth_shape[:1] + tuple(
+        s // d.pool for s in d.policy.spec.depth_shape[1:])  # fmt: skip
+    assert any(not torch.equal(a, b) for a, b in zip(before, d.policy.parameters(), strict=True))
