@@ -294,7 +294,7 @@ def preset(name: str, method: str = "fly360", **changes: Any) -> TrainConfig:
         # (docs/training.md, "Teacher-student training"); one process on both cores
         base.update(
             policy_overrides=quick_net, trainer="distill", iterations=1200, batch_size=128, val_every=300,
-            distill_rounds=4, distill_episodes=512,
+            distill_rounds=8, distill_episodes=512,
             val_batch=16, val_steps=225, checkpoint_minutes=3.0, threads=2, episode_mix=(0.7, 0.15, 0.15),
             launch_count=(3, 5), launch_speed=(2.0, 4.5), launch_distance=(5.0, 9.0), launch_homing=(2.0, 3.5),
             launch_elevation=(-10.0, 25.0),
