@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from fly360.bench.methods import REFERENCES
-from fly360.bench.protocol import Run, Setting, identity, load_results, run, save, with_duration
+from fly360.bench.protocol import Interrupted, Run, Setting, identity, load_results, run, save, with_duration
 from fly360.errors import Fly360Error
 from fly360.policies.checkpoint import FORMAT as POLICY_FORMAT
 from fly360.runs.folders import write_text
@@ -127,7 +127,10 @@ def run_suite(name: str, out: str | Path, *, checkpoints: str | Path | None = No
         if summary is None:
             if stop:
                 break
-            result: Run = run(setting, progress=progress, stop=stop)
+            try:
+                result: Run = run(setting, progress=progress, stop=stop)
+            except Interrupted:  # stopped while the setting was being built: nothing of it to keep
+                break
             save(result, run_dir)
             log(result.line())
             if not result.summary["complete"]:
