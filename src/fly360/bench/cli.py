@@ -128,14 +128,10 @@ def _bench(args: argparse.Namespace) -> int:
         if args.suite is not None:
             methods = [m.strip() for m in args.methods.split(",")] if args.methods else None
             tasks = [t.strip() for t in args.tasks.split(",")] if args.tasks else None
-            try:
-                doc = run_suite(args.suite, args.out, checkpoints=args.checkpoints, methods=methods,
-                                trials=args.trials, seed=args.seed, duration=args.duration,
-                                fast_policy=not args.exact_policy, oracle_noise=args.oracle_noise, tasks=tasks,
-                                resume=args.resume, progress=progress, stop=stop, **chain)  # fmt: skip
-            except Interrupted as exc:
-                print(f"fly360 bench: {stop.signal}: {exc}", file=sys.stderr)
-                return stop.exit_code
+            doc = run_suite(args.suite, args.out, checkpoints=args.checkpoints, methods=methods, trials=args.trials,
+                            seed=args.seed, duration=args.duration, fast_policy=not args.exact_policy,
+                            oracle_noise=args.oracle_noise, tasks=tasks, resume=args.resume, progress=progress,
+                            stop=stop, **chain)  # fmt: skip
             done = f"{len(doc['runs'])} settings in {doc['wall_s']:.1f} s -> {args.out}/tables.md"
             if stop:
                 print(f"fly360 bench: {stop.signal}: kept {done}; the same command with --resume runs the rest",
