@@ -23,10 +23,13 @@ from fly360.train.config import preset
 from fly360.train.distill import Distiller
 
 
-def measure(method: str, episodes: int, steps: int, batch: int, iterations: int, threads: int) -> dict:
+def measure(method: str, episodes: int, steps: int, batch: int, iterations: int, threads: int,
+            pool: int | None = None) -> dict:  # fmt: skip
     set_threads(threads)
     with tempfile.TemporaryDirectory() as tmp:
         cfg = preset("distill", method, distill_steps=steps, batch_size=batch, val_every=0)
+        if pool is not None:  # the input resolution lever: 1 = the full rendered input
+            cfg = cfg.replace(policy_overrides={**cfg.policy_overrides, "pool": pool})
         d = Distiller(cfg, tmp)
         d.collect(0, episodes=min(episodes, 16), beta=0.0)  # warm-up: numba compilation, allocator
         t0 = time.perf_counter()
@@ -46,6 +49,7 @@ def measure(method: str, episodes: int, steps: int, batch: int, iterations: int,
         samples = iterations * batch * (batch_data["obs"].shape[1] - burn)
     return {
         "method": method, "episodes": episodes, "steps": steps, "batch": batch, "threads": threads,
+        "pool": d.pool, "parameters": d.policy.num_parameters(),
         "collect_labelled_steps_per_s": round(episodes * steps / collect_s, 1),
         "train_samples_per_s": round(samples / train_s, 1),
         "machine": machine(),
@@ -60,8 +64,9 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=128, help="training windows per gradient step")
     ap.add_argument("--iterations", type=int, default=5, help="gradient steps timed")
     ap.add_argument("--threads", type=int, default=2, help="torch and numba threads")
+    ap.add_argument("--pool", type=int, default=None, help="input pooling of the student (default: the preset's)")
     args = ap.parse_args()
-    out = measure(args.method, args.episodes, args.steps, args.batch, args.iterations, args.threads)
+    out = measure(args.method, args.episodes, args.steps, args.batch, args.iterations, args.threads, args.pool)
     print(f"collection: {out['collect_labelled_steps_per_s']:.0f} labelled drone-steps/s "
           f"({args.episodes} episodes, student acting, oracle labelling)")  # fmt: skip
     print(f"training:   {out['train_samples_per_s']:.0f} samples/s ({args.batch} windows per step)")
