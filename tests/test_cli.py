@@ -128,6 +128,9 @@ def test_shipped_weights_are_found_by_name_from_any_folder(tmp_path: Path, monke
     assert resolve_method(None, "fly360") == ("fly360", str(weights_dir() / "fly360"))
     assert resolve_method(None, "fly360-free-yaw")[0] == "fly360-free-yaw"  # fly360's network, free yaw
     assert resolve_method("zhang2025-cnn", None) == ("zhang2025-cnn", str(weights_dir() / "zhang2025-cnn"))
+    from fly360.deploy.cli import load_policy
+
+    assert load_policy(None, fast=False, runtime="torch").name == "fly360"  # fly's default: the shipped fly360
 
 
 def test_old_flag_names_still_work_and_say_the_new_one(tmp_path: Path, capsys) -> None:
