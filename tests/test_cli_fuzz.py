@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import contextlib
 import io
-import os
 import shutil
 import string
 from pathlib import Path
@@ -28,7 +27,7 @@ FILES = {
     "wrong.json": '{"format": "fly360-scene", "version": 1, "primitives": "many"}',
     "ckpt/config.json": '{"format": "fly360-policy", "format_version": 1, "method": "nope"}',
     "ckpt-nan/config.json": "[1, 2",
-    "locked.json": "{}",
+    "object.json": "{}",  # valid JSON, but no scene and no checkpoint
     "run/results.json": '{"format": "something-else"}',
 }
 
@@ -189,7 +188,8 @@ BAD = {
             "{tmp}/wrong.json",
             "{tmp}/afile/x.json",
             "{tmp}",
-            "{tmp}/locked.json",
+            "{tmp}/object.json",
+            "{tmp}/binary.json",
         ]
     ),  # fmt: skip
     "out": st.sampled_from(["{tmp}/afile/out", "{tmp}/afile/deeper/out.json", "{tmp}/afile"]),
@@ -230,7 +230,7 @@ def inputs(tmp_path_factory) -> Path:
     for name, text in FILES.items():
         (root / name).parent.mkdir(parents=True, exist_ok=True)
         (root / name).write_text(text)
-    os.chmod(root / "locked.json", 0)
+    (root / "binary.json").write_bytes(b"\xff\xfe\x00\x9c not text")  # unreadable as text
     assert main(["scene", "generate", "--env", "park", "--out", str(root / "park.json")]) == 0
     return root
 
