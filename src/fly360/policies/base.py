@@ -196,3 +196,27 @@ class Policy(nn.Module):
         want = tuple((batch, *s) for s in shapes)
         if got != want:
             raise Fly360Error(f"policy {self.name}: state must have shapes {want}, got {got}")
+
+
+class StandIn(Policy):
+    """A policy that runs another network's computation in another form (packed for CPU inference, an exported
+    graph): it takes over the source's spec, names, state shapes, input pooling and parameter count, so the
+    controllers, checkpoints and benchmarks see the source network."""
+
+    def __init__(self, source: Policy) -> None:
+        super().__init__()
+        self.spec, self.state_names = source.spec, tuple(source.state_names)
+        self.name, self.overrides = source.name, dict(source.overrides)
+        self.source_state_shapes = tuple(source.state_shapes())
+        self.pool, self.source_parameters = source.input_pool, source.num_parameters()
+
+    def state_shapes(self) -> tuple[tuple[int, ...], ...]:
+        return self.source_state_shapes
+
+    @property
+    def input_pool(self) -> int:
+        return self.pool
+
+    def num_parameters(self) -> int:
+        """Parameter count of the source network (the weights here are packed buffers or an ONNX graph)."""
+        return self.source_parameters

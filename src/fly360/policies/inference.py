@@ -33,7 +33,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from fly360.errors import Fly360Error
-from fly360.policies.base import Policy, State, block_max
+from fly360.policies.base import Policy, StandIn, State, block_max
 from fly360.policies.convgru import NEG_SLOPE, ConvGRUPolicy, motion_input
 from fly360.spherical import SphereConv2d, SphericalPad, _csr_matrix, _int32_csr
 
@@ -200,18 +200,14 @@ class _Projection(nn.Module):
         return torch.ops.mkldnn._linear_pointwise(x.bfloat16(), self.weight, None, "none", [], "").float() + self.bias
 
 
-class InferencePolicy(Policy):
+class InferencePolicy(StandIn):
     """A :class:`ConvGRUPolicy` rebuilt for CPU inference (see the module docstring); no autograd."""
 
     def __init__(self, source: ConvGRUPolicy, conv_dtype: ConvDtype, proj_dtype: ProjDtype) -> None:
-        super().__init__()
-        self.spec, self.hidden, self.state_names = source.spec, source.hidden, source.state_names
-        self.name, self.overrides = source.name, dict(source.overrides)
-        self.conv_dtype, self.proj_dtype = conv_dtype, proj_dtype
-        self.source_parameters = source.num_parameters()
+        super().__init__(source)
+        self.hidden, self.conv_dtype, self.proj_dtype = source.hidden, conv_dtype, proj_dtype
         dtype = getattr(torch, conv_dtype)
-        self.pool = source.input_pool
-        self.motion_lag, self.source_state_shapes = source.motion_lag, source.state_shapes()
+        self.motion_lag = source.motion_lag
         ch, h, w = source.input_shape
         stages: list[nn.Module] = []
         mods = list(source.encoder)
@@ -240,17 +236,6 @@ class InferencePolicy(Policy):
         self.obs_proj = _frozen_copy(source.obs_proj)
         self.gru = _frozen_copy(source.gru)
         self.head = _frozen_copy(source.head)
-
-    def state_shapes(self) -> tuple[tuple[int, ...], ...]:
-        return self.source_state_shapes
-
-    @property
-    def input_pool(self) -> int:
-        return self.pool
-
-    def num_parameters(self) -> int:
-        """Parameter count of the source network (most weights here are packed buffers)."""
-        return self.source_parameters
 
     def encode(self, depth: Tensor, history: State = ()) -> tuple[Tensor, State]:
         """Encoder feature map, NHWC ``(B, H, W, C)`` in the conv dtype, and the updated frame history

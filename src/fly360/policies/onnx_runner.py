@@ -1,12 +1,12 @@
 """A policy step run by onnxruntime behind the :class:`~fly360.policies.Policy` interface.
 
-:class:`OnnxPolicy` holds one onnxruntime session of the graph :func:`fly360.policies.export_onnx` writes (one
+:class:`OnnxPolicy` holds the graph loaded in onnxruntime that :func:`fly360.policies.export_onnx` writes (one
 recurrent step, dynamic batch) and keeps the torch policy's contract: ``forward(depth, obs, state) -> (action,
 new_state)`` with the same input and state checks, ``initial_state``, ``state_names``, ``spec`` and
 ``input_pool``, so :class:`fly360.control.PolicyController` (and with it ``fly360 fly``'s ``Decision``) steps it
 unchanged. It computes the fp32 network (the exported graph), not the reduced-precision torch fast path.
 
-onnxruntime is the optional extra ``fly360[onnx]``; it is imported only when a session is made.
+onnxruntime is the optional extra ``fly360[onnx]``; it is imported only when a graph is loaded.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import torch
 from torch import Tensor, nn
 
 from fly360.errors import Fly360Error
-from fly360.policies.base import Policy, State
+from fly360.policies.base import Policy, StandIn, State
 from fly360.policies.export import check_onnx, export_onnx, io_names
 
 INSTALL_HINT = "pip install 'fly360[onnx]'"
@@ -30,8 +30,9 @@ def onnx_available() -> bool:
     return all(importlib.util.find_spec(m) is not None for m in ("onnx", "onnxruntime"))
 
 
-def onnx_session(path: str | Path, threads: int = 1):
-    """An onnxruntime CPU session of ``path``: ``threads`` intra-op threads, one inter-op, sequential execution."""
+def load_graph(path: str | Path, threads: int = 1):
+    """The graph at ``path`` loaded in onnxruntime on the CPU: ``threads`` intra-op threads, one inter-op,
+    sequential execution."""
     try:
         import onnxruntime as ort
     except ImportError as e:
@@ -46,7 +47,7 @@ def onnx_session(path: str | Path, threads: int = 1):
         raise Fly360Error(f"onnxruntime cannot load {path}: {_first_line(e)}") from e
 
 
-class OnnxPolicy(Policy):
+class OnnxPolicy(StandIn):
     """``source``'s step graph (the ONNX file ``path``) in onnxruntime, as a :class:`Policy`.
 
     ``source`` supplies the metadata only (spec, state shapes and names, input pool, name); its weights are
@@ -55,16 +56,12 @@ class OnnxPolicy(Policy):
     """
 
     def __init__(self, path: str | Path, source: Policy, threads: int = 1) -> None:
-        super().__init__()
-        self.spec, self.state_names = source.spec, tuple(source.state_names)
-        self.name, self.overrides = source.name, dict(source.overrides)
-        self.source_state_shapes = tuple(source.state_shapes())
-        self.source_pool, self.source_parameters = source.input_pool, source.num_parameters()
+        super().__init__(source)
         self.anchor = nn.Parameter(torch.zeros(0), requires_grad=False)  # device/dtype for PolicyController
         self.path, self.threads = Path(path), max(1, int(threads))
-        self.session = onnx_session(path, self.threads)
+        self.graph = load_graph(path, self.threads)
         self.inputs, self.outputs = io_names(source)
-        got = ([i.name for i in self.session.get_inputs()], [o.name for o in self.session.get_outputs()])
+        got = ([i.name for i in self.graph.get_inputs()], [o.name for o in self.graph.get_outputs()])
         if got != (self.inputs, self.outputs):
             raise Fly360Error(
                 f"onnx runtime: {path} has inputs {got[0]} and outputs {got[1]}, but policy {self.name} needs "
@@ -91,26 +88,15 @@ class OnnxPolicy(Policy):
                     f"onnx runtime: policy {policy.name or type(policy).__name__} does not export to ONNX "
                     f"({type(e).__name__}: {_first_line(e)})"
                 ) from e
-            runner = cls(path, policy, threads)  # the session holds the model: the file may go
+            runner = cls(path, policy, threads)  # onnxruntime holds the loaded graph: the file may go
             if check_steps > 0:
                 check_onnx(policy, path, steps=check_steps)
         return runner
 
-    def state_shapes(self) -> tuple[tuple[int, ...], ...]:
-        return self.source_state_shapes
-
-    @property
-    def input_pool(self) -> int:
-        return self.source_pool
-
-    def num_parameters(self) -> int:
-        """Parameter count of the source network (the weights live in the ONNX graph)."""
-        return self.source_parameters
-
     def step(self, depth: Tensor, obs: Tensor, state: State) -> tuple[Tensor, State]:
         tensors = (depth, obs, *state)  # forward checked the shapes: one tensor per graph input
         feed = {n: _array(t) for n, t in zip(self.inputs, tensors, strict=True)}
-        action, *new_state = (torch.from_numpy(a) for a in self.session.run(self.outputs, feed))
+        action, *new_state = (torch.from_numpy(a) for a in self.graph.run(self.outputs, feed))
         return action, tuple(new_state)
 
 
