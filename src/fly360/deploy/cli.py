@@ -10,7 +10,15 @@ RUNTIMES = ("auto", "torch", "onnx")  # fly360 fly --runtime
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from fly360.flags import alias, finite_float, non_negative_float, non_negative_int, positive_float, positive_int
+    from fly360.flags import (
+        add_force,
+        alias,
+        finite_float,
+        non_negative_float,
+        non_negative_int,
+        positive_float,
+        positive_int,
+    )
     from fly360.perception.backends import BACKENDS
     from fly360.scene.generators import EVAL_ENVS
 
@@ -58,7 +66,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     f.add_argument("--prime", action="store_true", help="PX4: stream holds before OFFBOARD so it can be entered")
     f.add_argument("--duration", type=positive_float, default=None, help="stop after this many seconds")
     f.add_argument("--log", default="fly.jsonl", help="fly log (JSON lines; draw it with fly360 replay)")
-    f.add_argument("--force", action="store_true", help="replace an existing --log")
+    add_force(f, "--log")
     f.add_argument("--threads", type=positive_int, default=1, help="CPU threads for perception and the policy")
     f.set_defaults(func=_fly)
 
@@ -88,7 +96,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--no-randomize", action="store_true", help="nominal dynamics: no wind, drag spread, noise")
     s.add_argument("--duration", type=positive_float, default=None, help="stop after this many seconds")
     s.add_argument("--log", default=None, help="collision log (JSON lines)")
-    s.add_argument("--force", action="store_true", help="replace an existing --log")
+    add_force(s, "--log")
     s.set_defaults(func=_sitl)
 
 
